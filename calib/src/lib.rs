@@ -1,0 +1,16 @@
+//! Camera calibration for facesolve: mrcal's lens models with analytic Jacobians, rigid
+//! extrinsics in mrcal's `rt_cam_ref` convention, and readers/writers for mrcal `.cameramodel`
+//! and OpenCV `FileStorage` camera files.
+//!
+//! Every convention (frames, units, pixel centre, rotation parametrisation) is stated once in
+//! `docs/conventions.md`; the code names the convention it follows.
+
+pub mod camera;
+pub mod error;
+pub mod extrinsics;
+pub mod lens;
+
+pub use camera::{CameraModel, PinholeCamera};
+pub use error::CalibError;
+pub use extrinsics::RigidTransform;
+pub use lens::LensModel;

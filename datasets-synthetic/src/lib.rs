@@ -1,0 +1,1 @@
+//! Synthetic shoots with ground truth (issue: datasets-synthetic). Not yet built.

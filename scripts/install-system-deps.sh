@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Installs, with apt-get, the Debian packages the build and tests need, if any are missing.
+set -euo pipefail
+packages=(libopencv-dev clang libclang-dev pkg-config python3-mrcal libmrcal-dev)
+missing=()
+for p in "${packages[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+    echo "installing: ${missing[*]}" >&2
+    sudo=""
+    [[ $(id -u) -eq 0 ]] || sudo=sudo
+    $sudo apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2
+fi

@@ -1,0 +1,32 @@
+//! The `facesolve` command line: one file per subcommand.
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "facesolve",
+    version,
+    about = "Facial pose and expression from calibrated plates"
+)]
+pub struct Cli {
+    /// More log output (-v info, -vv debug, -vvv trace).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Inspect and validate camera calibrations.
+    #[command(subcommand)]
+    Calib(calib::CalibCommand),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Calib(c) => calib::run(c),
+    }
+}
+
+mod calib;

@@ -1,0 +1,8 @@
+//! facesolve: a face rig's pose and expression from calibrated multi-camera plates, by the
+//! deep energies of Bao et al. See docs/architecture.md for how data flows through the modules.
+
+pub use facesolve_calib as calib;
+pub use facesolve_cameras as cameras;
+
+pub mod mesh;
+pub mod progress;
