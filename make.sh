@@ -5,6 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 # Outside the clone, so a fresh clone on the same machine rebuilds incrementally.
+export PATH="$HOME/.cargo/bin:$PATH"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/facesolve/target}"
 
 scripts/install-system-deps.sh
