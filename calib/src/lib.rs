@@ -13,4 +13,4 @@ pub mod lens;
 pub use camera::{CameraModel, PinholeCamera};
 pub use error::CalibError;
 pub use extrinsics::RigidTransform;
-pub use lens::LensModel;
+pub use lens::{LensModel, Projection, SparseProjection, SplineConfig, SplineGradient};

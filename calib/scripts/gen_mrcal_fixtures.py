@@ -1,0 +1,110 @@
+#!/usr/bin/python3
+"""Writes calib/fixtures/: one .cameramodel per lens model (written by mrcal) and a JSON of
+reference projections/unprojections computed by mrcal 2.2 on the *re-read* model (mrcal's
+writer keeps 10 significant digits, so references must come from what the file holds).
+
+Run with Debian's interpreter: /usr/bin/python3 calib/scripts/gen_mrcal_fixtures.py
+Deterministic (seeded). Tests in calib/tests/ read the output; mrcal is not needed at test time.
+"""
+import json
+import os
+import sys
+
+import numpy as np
+import mrcal
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+OUT = os.path.join(HERE, "..", "fixtures")
+rng = np.random.default_rng(20261212)
+
+W, H = 1280, 960
+F = 700.0
+C = [639.3, 481.7]
+
+
+def splined_name(order, nx, ny, fov):
+    return f"LENSMODEL_SPLINED_STEREOGRAPHIC_order={order}_Nx={nx}_Ny={ny}_fov_x_deg={fov}"
+
+
+MODELS = {
+    "pinhole": ("LENSMODEL_PINHOLE", [F, F * 1.01] + C, 40.0),
+    "opencv4": ("LENSMODEL_OPENCV4", [F, F * 1.01] + C + [-0.21, 0.08, 0.0012, -0.0007], 40.0),
+    "opencv5": ("LENSMODEL_OPENCV5", [F, F * 1.01] + C + [-0.23, 0.11, 0.0011, -0.0008, -0.03], 40.0),
+    "opencv8": ("LENSMODEL_OPENCV8",
+                [F, F * 1.01] + C + [0.41, -0.12, 0.0013, -0.0009, 0.02, 0.71, -0.05, 0.07], 42.0),
+    "opencv12": ("LENSMODEL_OPENCV12",
+                 [F, F * 1.01] + C + [0.41, -0.12, 0.0013, -0.0009, 0.02, 0.71, -0.05, 0.07,
+                                      0.0021, -0.0011, -0.0017, 0.0009], 42.0),
+    "stereographic": ("LENSMODEL_STEREOGRAPHIC", [450.0, 452.0] + C, 65.0),
+}
+# Splined: non-trivial random control points (in units of u; ~0.01 is ~5 px at f = 450).
+for order, nx, ny, fov in ((3, 12, 9, 130), (2, 11, 8, 120)):
+    name = splined_name(order, nx, ny, fov)
+    cp = rng.normal(scale=0.01, size=(ny, nx, 2))
+    # A smooth component too, so the surface bends like a real lens residual.
+    gx, gy = np.meshgrid(np.linspace(-1, 1, nx), np.linspace(-1, 1, ny))
+    cp[..., 0] += 0.02 * gx * (gx * gx + gy * gy)
+    cp[..., 1] += 0.02 * gy * (gx * gx + gy * gy)
+    MODELS[f"splined{order}"] = (name, [450.0, 452.0] + C + list(cp.ravel()), fov / 2.0 + 5.0)
+
+
+def random_points(n, max_angle_deg):
+    """Directions up to (and near) max_angle off axis, random ranges."""
+    th = np.radians(max_angle_deg) * np.sqrt(rng.uniform(0, 1, n))
+    # A third of them in the outer 10% of the angle: near the edge of the field of view.
+    k = n // 3
+    th[:k] = np.radians(max_angle_deg) * rng.uniform(0.9, 1.0, k)
+    ph = rng.uniform(0, 2 * np.pi, n)
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
+    return d * rng.uniform(0.3, 20.0, (n, 1))
+
+
+def main():
+    os.makedirs(OUT, exist_ok=True)
+    summary = {}
+    for key, (lensmodel, intrinsics, max_angle) in MODELS.items():
+        path = os.path.join(OUT, f"{key}.cameramodel")
+        rt = [0.01, -0.02, 0.03, 0.1, -0.2, 0.3]
+        m = mrcal.cameramodel(intrinsics=(lensmodel, np.array(intrinsics, dtype=float)),
+                              imagersize=np.array([W, H]),
+                              extrinsics_rt_fromref=np.array(rt))
+        m.write(path)
+        m = mrcal.cameramodel(path)  # re-read: references from what the file holds
+        lm, intr = m.intrinsics()
+        p = random_points(40, max_angle)
+        q, dq_dp, dq_di = mrcal.project(p, lm, intr, get_gradients=True)
+        # Pixels to unproject: the projections plus random pixels over the imager incl. corners.
+        pix = np.concatenate([q, rng.uniform([0, 0], [W - 1, H - 1], (20, 2)),
+                              np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float)])
+        v = mrcal.unproject(pix, lm, intr, normalize=True)
+        # mrcal returns zeros (or NaN) where its solver fails, e.g. past the fold of a strong
+        # OpenCV distortion at the imager's corners; keep only verified unprojections.
+        with np.errstate(invalid="ignore"):
+            back = mrcal.project(v, lm, intr)
+            ok = (np.all(np.isfinite(v), axis=-1) & (np.linalg.norm(v, axis=-1) > 0.5)
+                  & (np.linalg.norm(back - pix, axis=-1) < 1e-6))
+            # Past the fold a pixel has several pre-images and mrcal's solver may land on a far
+            # one (e.g. 81 deg off axis for a 42 deg lens); keep pixels inside the lens's field.
+            ok &= np.arccos(np.clip(v[..., 2] / np.linalg.norm(v, axis=-1), -1, 1)) \
+                <= np.radians(max_angle) * 1.1
+        rec = {
+            "lensmodel": lm,
+            "intrinsics": intr.tolist(),
+            "cameramodel": f"{key}.cameramodel",
+            "points": p.tolist(),
+            "q": q.tolist(),
+            "dq_dp": dq_dp.tolist(),
+            "pixels": pix[ok].tolist(),
+            "unprojected": v[ok].tolist(),
+        }
+        if not lm.startswith("LENSMODEL_SPLINED"):
+            rec["dq_dintrinsics"] = dq_di.tolist()
+        with open(os.path.join(OUT, f"{key}.json"), "w") as f:
+            json.dump(rec, f, indent=None)
+            f.write("\n")
+        summary[key] = int(ok.sum())
+    print("mrcal", mrcal.__version__ if hasattr(mrcal, "__version__") else "?", summary, file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
