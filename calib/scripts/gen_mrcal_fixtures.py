@@ -59,7 +59,47 @@ def random_points(n, max_angle_deg):
     return d * rng.uniform(0.3, 20.0, (n, 1))
 
 
+def write_opencv(key, intr, p):
+    """The same camera as cv::FileStorage YAML and JSON files (written by OpenCV itself), and
+    cv::projectPoints of the same points: mrcal's OPENCVn models are defined to match OpenCV."""
+    import cv2
+    K = np.array([[intr[0], 0, intr[2]], [0, intr[1], intr[3]], [0, 0, 1]], float)
+    dist = np.array(intr[4:], float).reshape(1, -1)
+    for ext, size_as in (("yml", "width_height"), ("json", "image_size")):
+        fs = cv2.FileStorage(os.path.join(OUT, f"{key}_opencv.{ext}"), cv2.FILE_STORAGE_WRITE)
+        if size_as == "width_height":
+            fs.write("image_width", W)
+            fs.write("image_height", H)
+        else:
+            fs.startWriteStruct("image_size", cv2.FileNode_SEQ)
+            fs.write("", W)
+            fs.write("", H)
+            fs.endWriteStruct()
+        fs.write("camera_matrix", K)
+        fs.write("distortion_coefficients", dist)
+        fs.write("avg_reprojection_error", 0.25)
+        fs.release()
+    # cv::projectPoints wants points in front of the camera.
+    front = p[p[:, 2] > 0]
+    q, _ = cv2.projectPoints(front.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+    return {"opencv_points": front.tolist(), "opencv_q": q.reshape(-1, 2).tolist()}
+
+
+def write_opencv_tilted():
+    """14 coefficients with a tilted sensor: no mrcal model; the reader must say so."""
+    import cv2
+    K = np.array([[700.0, 0, 640], [0, 700, 480], [0, 0, 1]])
+    dist = np.array([[0.1, -0.05, 0.001, 0.001, 0.01, 0, 0, 0, 0, 0, 0, 0, 0.02, -0.01]])
+    fs = cv2.FileStorage(os.path.join(OUT, "tilted14_opencv.yml"), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", W)
+    fs.write("image_height", H)
+    fs.write("camera_matrix", K)
+    fs.write("distortion_coefficients", dist)
+    fs.release()
+
+
 def main():
+    write_opencv_tilted()
     os.makedirs(OUT, exist_ok=True)
     summary = {}
     for key, (lensmodel, intrinsics, max_angle) in MODELS.items():
@@ -99,6 +139,8 @@ def main():
         }
         if not lm.startswith("LENSMODEL_SPLINED"):
             rec["dq_dintrinsics"] = dq_di.tolist()
+        if lm.startswith("LENSMODEL_OPENCV"):
+            rec.update(write_opencv(key, intr, p))
         with open(os.path.join(OUT, f"{key}.json"), "w") as f:
             json.dump(rec, f, indent=None)
             f.write("\n")

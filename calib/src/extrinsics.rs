@@ -21,15 +21,16 @@ impl RigidTransform {
 
     /// From mrcal's six numbers: Rodrigues vector then translation.
     pub fn from_rt(rt: [f64; 6]) -> Self {
-        let r = Vector3::new(rt[0], rt[1], rt[2]);
         Self {
-            rotation: Rotation3::from_scaled_axis(r),
+            rotation: rotation_from_rodrigues(&Vector3::new(rt[0], rt[1], rt[2])),
             translation: Vector3::new(rt[3], rt[4], rt[5]),
         }
     }
 
+    /// mrcal's six numbers. The Rodrigues vector is recovered to within a few ulps of the one
+    /// `from_rt` was given (see `rodrigues_from_rotation`), so files round-trip.
     pub fn to_rt(&self) -> [f64; 6] {
-        let r = self.rotation.scaled_axis();
+        let r = rodrigues_from_rotation(self.rotation.matrix());
         let t = self.translation;
         [r.x, r.y, r.z, t.x, t.y, t.z]
     }
@@ -59,6 +60,53 @@ impl RigidTransform {
     }
 }
 
+/// `R = I + sin(θ)/θ [r]x + (1 - cos(θ))/θ² [r]x²`, with series for tiny angles.
+fn rotation_from_rodrigues(r: &Vector3<f64>) -> Rotation3<f64> {
+    let th2 = r.norm_squared();
+    let th = th2.sqrt();
+    let (a, b) = if th < 1e-4 {
+        (1.0 - th2 / 6.0, 0.5 - th2 / 24.0)
+    } else {
+        (th.sin() / th, (1.0 - th.cos()) / th2)
+    };
+    let k = r.cross_matrix();
+    Rotation3::from_matrix_unchecked(Matrix3::identity() + k * a + k * k * b)
+}
+
+/// The rotation vector of `m`, accurate at every angle: `θ = atan2(|v|, (tr - 1)/2)` with `v`
+/// the skew part (`sin θ` times the axis); near `θ = π`, where the skew part vanishes, the axis
+/// comes from the symmetric part instead.
+fn rodrigues_from_rotation(m: &Matrix3<f64>) -> Vector3<f64> {
+    let v = Vector3::new(
+        m[(2, 1)] - m[(1, 2)],
+        m[(0, 2)] - m[(2, 0)],
+        m[(1, 0)] - m[(0, 1)],
+    ) * 0.5;
+    let s = v.norm();
+    let c = ((m.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let th = s.atan2(c);
+    if c > -0.9 {
+        // θ/sin θ, by series when θ is tiny.
+        let f = if s < 1e-6 {
+            1.0 + th * th / 6.0
+        } else {
+            th / s
+        };
+        return v * f;
+    }
+    // kk^T = (sym(m) - c I) / (1 - c); take the best-conditioned column.
+    let sym = (m + m.transpose()) * 0.5 - Matrix3::identity() * c;
+    let i = (0..3)
+        .max_by(|&a, &b| sym[(a, a)].total_cmp(&sym[(b, b)]))
+        .unwrap_or(0);
+    let mut k = sym.column(i).into_owned() / (sym[(i, i)] * (1.0 - c)).sqrt().max(1e-300);
+    k /= k.norm();
+    if k.dot(&v) < 0.0 {
+        k = -k;
+    }
+    k * th
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -72,7 +120,29 @@ mod tests {
             assert!((a - b).abs() < 1e-12);
         }
         let x = Vector3::new(0.3, -0.7, 2.0);
+        assert!(
+            (t.rotation * x - Rotation3::from_scaled_axis(Vector3::new(0.1, -0.2, 0.3)) * x).norm()
+                < 1e-15
+        );
         let y = t.inverse().apply(&t.apply(&x));
         assert!((x - y).norm() < 1e-12);
+    }
+
+    #[test]
+    fn rodrigues_round_trip_at_every_angle() {
+        for r in [
+            [1e-12, -2e-12, 3e-13],
+            [0.01, -0.02, 0.03],
+            [1.0, 2.0, -0.5],
+            [3.0, 0.1, -0.2],
+            [0.0, 0.0, std::f64::consts::PI - 1e-9],
+            [2.2, -2.1, 0.3],
+        ] {
+            let back = RigidTransform::from_rt([r[0], r[1], r[2], 0.0, 0.0, 0.0]).to_rt();
+            for i in 0..3 {
+                let tol = 4.0 * f64::EPSILON * Vector3::from(r).norm();
+                assert!((back[i] - r[i]).abs() <= tol, "{r:?} -> {back:?}");
+            }
+        }
     }
 }

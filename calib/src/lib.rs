@@ -8,9 +8,14 @@
 pub mod camera;
 pub mod error;
 pub mod extrinsics;
+pub mod io;
 pub mod lens;
 
 pub use camera::{CameraModel, PinholeCamera};
 pub use error::CalibError;
 pub use extrinsics::RigidTransform;
+pub use io::{
+    CameraFileFormat, parse_camera_str, parse_cameramodel_str, parse_opencv_str, read_camera_file,
+    write_cameramodel,
+};
 pub use lens::{LensModel, Projection, SparseProjection, SplineConfig, SplineGradient};

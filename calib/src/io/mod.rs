@@ -1,0 +1,128 @@
+//! Reading and writing camera files: mrcal `.cameramodel` (a Python-literal dict) and OpenCV
+//! `cv::FileStorage` camera files (YAML or JSON). Every error names the file, the line and what
+//! was expected (`CalibError::Parse`); nothing here panics on bad input.
+
+pub mod cameramodel;
+pub mod literal;
+pub mod opencv;
+
+use std::path::{Path, PathBuf};
+
+use crate::{CalibError, CameraModel};
+
+/// Where errors point: the file being read.
+pub(crate) struct Ctx {
+    pub path: PathBuf,
+}
+
+impl Ctx {
+    pub fn at(&self, line: usize, message: impl Into<String>) -> CalibError {
+        CalibError::Parse {
+            path: self.path.clone(),
+            line,
+            message: message.into(),
+        }
+    }
+}
+
+/// The formats `read_camera_file` recognises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraFileFormat {
+    MrcalCameramodel,
+    OpenCvYaml,
+    OpenCvJson,
+}
+
+/// Reads a camera file of any supported format, deciding by content: `%YAML` (or a YAML
+/// `key:` line) is OpenCV FileStorage YAML; a `{` dict with `camera_matrix` is FileStorage
+/// JSON; any other dict is an mrcal `.cameramodel`.
+pub fn read_camera_file(path: &Path) -> Result<CameraModel, CalibError> {
+    let bytes = std::fs::read(path).map_err(|source| CalibError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        let line = 1 + bytes[..e.valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count();
+        CalibError::Parse {
+            path: path.to_path_buf(),
+            line,
+            message: "file is not UTF-8 text: expected an mrcal .cameramodel or an OpenCV \
+                      FileStorage YAML/JSON camera file"
+                .into(),
+        }
+    })?;
+    parse_camera_str(text, path).map(|(cam, _)| cam)
+}
+
+/// Parses camera-file text of any supported format (see [`read_camera_file`]); `path` only names
+/// the source in errors.
+pub fn parse_camera_str(
+    text: &str,
+    path: &Path,
+) -> Result<(CameraModel, CameraFileFormat), CalibError> {
+    let ctx = Ctx {
+        path: path.to_path_buf(),
+    };
+    let first = first_significant(text);
+    if first.starts_with('%') || (!first.starts_with('{') && looks_like_yaml(first)) {
+        return opencv::parse_yaml(&ctx, text).map(|c| (c, CameraFileFormat::OpenCvYaml));
+    }
+    let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
+    if root.get("camera_matrix").is_some() {
+        opencv::from_node(&ctx, &root).map(|c| (c, CameraFileFormat::OpenCvJson))
+    } else {
+        cameramodel::from_node(&ctx, &root).map(|c| (c, CameraFileFormat::MrcalCameramodel))
+    }
+}
+
+/// Parses the text of an mrcal `.cameramodel`; `path` only names the source in errors.
+pub fn parse_cameramodel_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
+    let ctx = Ctx {
+        path: path.to_path_buf(),
+    };
+    let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
+    cameramodel::from_node(&ctx, &root)
+}
+
+/// Parses the text of an OpenCV FileStorage camera file, YAML or JSON.
+pub fn parse_opencv_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
+    let ctx = Ctx {
+        path: path.to_path_buf(),
+    };
+    if first_significant(text).starts_with('{') {
+        let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
+        opencv::from_node(&ctx, &root)
+    } else {
+        opencv::parse_yaml(&ctx, text)
+    }
+}
+
+/// Writes an mrcal `.cameramodel` that mrcal reads, with every number at full f64 precision so
+/// that reading it back gives the same intrinsics bit for bit.
+pub fn write_cameramodel(path: &Path, cam: &CameraModel) -> Result<(), CalibError> {
+    cameramodel::write(path, cam)
+}
+
+/// The text from the first line that is neither blank nor a `#` comment.
+fn first_significant(text: &str) -> &str {
+    let mut rest = text.trim_start_matches('\u{feff}');
+    loop {
+        let t = rest.trim_start();
+        if let Some(after) = t.strip_prefix('#') {
+            rest = after.split_once('\n').map_or("", |(_, r)| r);
+        } else {
+            return t;
+        }
+    }
+}
+
+fn looks_like_yaml(first: &str) -> bool {
+    let line = first.lines().next().unwrap_or("");
+    line.starts_with("---")
+        || line.split_once(':').is_some_and(|(k, _)| {
+            !k.is_empty() && k.chars().all(|c| c.is_alphanumeric() || c == '_')
+        })
+}
