@@ -164,6 +164,7 @@ fn image_size(ctx: &Ctx, root: &Node) -> Result<(u32, u32), CalibError> {
 
 fn describe(v: &Value) -> String {
     match v {
+        Value::Str(s) => format!("'{s}'"),
         Value::Int(i) => format!("{i}"),
         Value::Float(f) => format!("{f}"),
         other => other.kind().to_string(),
@@ -209,7 +210,10 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
             {
                 return Err(ctx.at(
                     t.line,
-                    format!("'{key}': expected type_id opencv-matrix, got {:?}", t.value),
+                    format!(
+                        "'{key}': expected type_id opencv-matrix, got {}",
+                        describe(&t.value)
+                    ),
                 ));
             }
             let dim = |name: &str| -> Result<usize, CalibError> {
@@ -237,8 +241,8 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
                     return Err(ctx.at(
                         dt.line,
                         format!(
-                            "'{key}' dt: expected \"d\" or \"f\" (double or float), got {:?}",
-                            dt.value
+                            "'{key}' dt: expected \"d\" or \"f\" (double or float), got {}",
+                            describe(&dt.value)
                         ),
                     ));
                 }
@@ -515,7 +519,21 @@ fn flow(
     if lower.contains(".nan") || lower.contains(".inf") {
         return Err(ctx.at(line, "list holds .nan or .inf: expected finite numbers"));
     }
-    literal::parse(&text).map_err(|e| ctx.at(line + e.line - 1, e.message))
+    let mut node = literal::parse(&text).map_err(|e| ctx.at(line + e.line - 1, e.message))?;
+    shift_lines(&mut node, line - 1);
+    Ok(node)
+}
+
+/// Makes line numbers of a tree parsed from a snippet count from the file's start.
+fn shift_lines(node: &mut Node, by: usize) {
+    node.line += by;
+    match &mut node.value {
+        Value::Dict(items) => items.iter_mut().for_each(|(_, n)| shift_lines(n, by)),
+        Value::List(items) | Value::Tuple(items) => {
+            items.iter_mut().for_each(|n| shift_lines(n, by))
+        }
+        _ => {}
+    }
 }
 
 fn bracket_depth(s: &str) -> i64 {
