@@ -4,5 +4,7 @@
 pub use facesolve_calib as calib;
 pub use facesolve_cameras as cameras;
 
+pub mod bench;
 pub mod mesh;
 pub mod progress;
+pub mod solver;

@@ -21,12 +21,17 @@ pub enum Command {
     /// Inspect and validate camera calibrations.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// Benchmarks (results go to docs/benchmarks.md).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
+        Command::Bench(c) => bench::run(c),
     }
 }
 
+mod bench;
 mod calib;
