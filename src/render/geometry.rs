@@ -1,0 +1,274 @@
+//! Per-frame geometry: camera-frame vertices, projections, smooth vertex normals (and their
+//! tangents and adjoints), per-triangle setup, and the edge topology silhouettes are found with.
+
+use std::collections::HashMap;
+
+use facesolve_calib::PinholeCamera;
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+use super::antialias::AaItem;
+use super::{RenderOptions, Scene};
+use crate::mesh::TriangleMesh;
+
+pub(crate) const NO_VERTEX: u32 = u32::MAX;
+
+/// For each triangle edge, the vertex across it in the neighbouring triangle. Edge `e` of
+/// triangle `(v0, v1, v2)` joins the two vertices other than `v_e`. Boundary and non-manifold
+/// edges have no neighbour and always count as silhouettes.
+#[derive(Clone, Debug)]
+pub struct MeshTopology {
+    pub(crate) opposite: Vec<[u32; 3]>,
+}
+
+impl MeshTopology {
+    pub fn new(triangles: &[[u32; 3]]) -> Self {
+        let mut edges: HashMap<(u32, u32), Vec<(usize, usize)>> =
+            HashMap::with_capacity(triangles.len() * 2);
+        for (f, t) in triangles.iter().enumerate() {
+            for e in 0..3 {
+                let (a, b) = (t[(e + 1) % 3], t[(e + 2) % 3]);
+                edges.entry((a.min(b), a.max(b))).or_default().push((f, e));
+            }
+        }
+        let mut opposite = vec![[NO_VERTEX; 3]; triangles.len()];
+        for sides in edges.values() {
+            if let [(f0, e0), (f1, e1)] = sides[..] {
+                opposite[f0][e0] = triangles[f1][e1];
+                opposite[f1][e1] = triangles[f0][e0];
+            }
+        }
+        Self { opposite }
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.opposite.len()
+    }
+}
+
+/// Unnormalised face normal (twice the area), counter-clockwise winding.
+fn face_normal(p: &[Vector3<f64>], t: &[u32; 3]) -> Vector3<f64> {
+    let a = p[t[0] as usize];
+    (p[t[1] as usize] - a).cross(&(p[t[2] as usize] - a))
+}
+
+/// Area-weighted vertex normals: unit normals and the norms of the unnormalised sums.
+pub(crate) fn vertex_normals(mesh: &TriangleMesh) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    let mut sum = vec![Vector3::zeros(); mesh.positions.len()];
+    for t in &mesh.triangles {
+        let n = face_normal(&mesh.positions, t);
+        for &i in t {
+            sum[i as usize] += n;
+        }
+    }
+    let len: Vec<f64> = sum.iter().map(|n| n.norm()).collect();
+    let unit = sum
+        .iter()
+        .zip(&len)
+        .map(|(n, &l)| if l > 0.0 { n / l } else { Vector3::z() })
+        .collect();
+    (unit, len)
+}
+
+/// Tangent of the unit vertex normals along position tangent `dx`.
+pub(crate) fn normal_tangents(
+    mesh: &TriangleMesh,
+    normals: &[Vector3<f64>],
+    normal_len: &[f64],
+    dx: &[Vector3<f64>],
+) -> Vec<Vector3<f64>> {
+    let p = &mesh.positions;
+    let mut dsum = vec![Vector3::zeros(); p.len()];
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| i as usize);
+        let (dxa, dxb, dxc) = (dx[a], dx[b], dx[c]);
+        if dxa == Vector3::zeros() && dxb == Vector3::zeros() && dxc == Vector3::zeros() {
+            continue;
+        }
+        let e1 = p[b] - p[a];
+        let e2 = p[c] - p[a];
+        let dn = (dxb - dxa).cross(&e2) + e1.cross(&(dxc - dxa));
+        for i in [a, b, c] {
+            dsum[i] += dn;
+        }
+    }
+    dsum.iter()
+        .enumerate()
+        .map(|(i, d)| {
+            if normal_len[i] > 0.0 {
+                let n = normals[i];
+                (d - n * n.dot(d)) / normal_len[i]
+            } else {
+                Vector3::zeros()
+            }
+        })
+        .collect()
+}
+
+/// Adjoint of `vertex_normals`: adds d loss / d positions to `grad` given d loss / d unit normals.
+pub(crate) fn normal_adjoint(
+    mesh: &TriangleMesh,
+    normals: &[Vector3<f64>],
+    normal_len: &[f64],
+    normal_bar: &[Vector3<f64>],
+    grad: &mut [Vector3<f64>],
+) {
+    let sum_bar: Vec<Vector3<f64>> = normal_bar
+        .iter()
+        .enumerate()
+        .map(|(i, g)| {
+            if normal_len[i] > 0.0 {
+                let n = normals[i];
+                (g - n * n.dot(g)) / normal_len[i]
+            } else {
+                Vector3::zeros()
+            }
+        })
+        .collect();
+    let p = &mesh.positions;
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| i as usize);
+        let nb = sum_bar[a] + sum_bar[b] + sum_bar[c];
+        if nb == Vector3::zeros() {
+            continue;
+        }
+        let e1 = p[b] - p[a];
+        let e2 = p[c] - p[a];
+        let e1b = e2.cross(&nb);
+        let e2b = nb.cross(&e1);
+        grad[b] += e1b;
+        grad[c] += e2b;
+        grad[a] -= e1b + e2b;
+    }
+}
+
+/// Everything a render computes that its derivative passes reuse.
+pub(crate) struct Frame {
+    pub width: u32,
+    pub height: u32,
+    /// Rotation reference -> camera.
+    pub rot: Matrix3<f64>,
+    pub cam: Vec<Vector3<f64>>,
+    pub proj: Vec<Vector2<f64>>,
+    pub normals: Vec<Vector3<f64>>,
+    pub normal_len: Vec<f64>,
+    /// Per triangle `c_i = P_j x P_k` (cyclic): the ray-space edge functions. The
+    /// perspective-correct barycentrics through ray `r` are `r . c_i / r . (c_0 + c_1 + c_2)`.
+    pub tri_c: Vec<[Vector3<f64>; 3]>,
+    /// Triangle is drawn (in front of the near plane, and facing the camera when culling).
+    pub tri_drawn: Vec<bool>,
+    pub tri_id: Vec<u32>,
+    pub depth: Vec<f64>,
+    pub aa: Vec<AaItem>,
+}
+
+impl Frame {
+    pub fn new(camera: &PinholeCamera, options: &RenderOptions, scene: &Scene) -> Self {
+        let mesh = scene.mesh;
+        let rt = camera.rt_cam_ref;
+        let cam: Vec<Vector3<f64>> = mesh.positions.iter().map(|x| rt.apply(x)).collect();
+        let proj = cam
+            .iter()
+            .map(|p| {
+                if p.z > 0.0 {
+                    camera.project(p)
+                } else {
+                    Vector2::new(f64::NAN, f64::NAN)
+                }
+            })
+            .collect();
+        let (normals, normal_len) = vertex_normals(mesh);
+        let mut tri_c = Vec::with_capacity(mesh.triangles.len());
+        let mut tri_drawn = Vec::with_capacity(mesh.triangles.len());
+        for t in &mesh.triangles {
+            let [a, b, c] = t.map(|i| cam[i as usize]);
+            let cs = [b.cross(&c), c.cross(&a), a.cross(&b)];
+            // Facing the camera: the eye (origin) is on the outer side, a . N < 0.
+            let facing = a.dot(&(cs[0] + cs[1] + cs[2])) < 0.0;
+            let in_front = a.z > options.near && b.z > options.near && c.z > options.near;
+            tri_drawn.push(in_front && (facing || !options.cull_back_faces));
+            tri_c.push(cs);
+        }
+        let npix = camera.width as usize * camera.height as usize;
+        Self {
+            width: camera.width,
+            height: camera.height,
+            rot: rt.matrix(),
+            cam,
+            proj,
+            normals,
+            normal_len,
+            tri_c,
+            tri_drawn,
+            tri_id: vec![super::raster::NO_TRIANGLE; npix],
+            depth: vec![f64::INFINITY; npix],
+            aa: Vec::new(),
+        }
+    }
+}
+
+/// Ray direction through pixel `(x, y)` with unit z.
+#[inline]
+pub(crate) fn ray(camera: &PinholeCamera, x: f64, y: f64) -> Vector3<f64> {
+    Vector3::new(
+        (x - camera.cx) / camera.fx,
+        (y - camera.cy) / camera.fy,
+        1.0,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::primitives;
+
+    #[test]
+    fn normal_tangent_and_adjoint_match_finite_differences() {
+        let mesh = primitives::bumpy_sphere(0.1, 12, 16, 0.2);
+        let dx: Vec<Vector3<f64>> = (0..mesh.positions.len())
+            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 0.7).cos(), 0.3))
+            .collect();
+        let (n, len) = vertex_normals(&mesh);
+        let dn = normal_tangents(&mesh, &n, &len, &dx);
+        let h = 1e-7;
+        let shifted = |s: f64| {
+            let mut m = mesh.clone();
+            for (p, d) in m.positions.iter_mut().zip(&dx) {
+                *p += d * s;
+            }
+            vertex_normals(&m).0
+        };
+        let (np, nm) = (shifted(h), shifted(-h));
+        for i in 0..n.len() {
+            let fd = (np[i] - nm[i]) / (2.0 * h);
+            assert!((fd - dn[i]).norm() < 1e-5 * (1.0 + fd.norm()), "vertex {i}");
+        }
+        // Dot-product test of the adjoint.
+        let nbar: Vec<Vector3<f64>> = (0..n.len())
+            .map(|i| Vector3::new(0.3, (i as f64).cos(), -0.2))
+            .collect();
+        let mut g = vec![Vector3::zeros(); n.len()];
+        normal_adjoint(&mesh, &n, &len, &nbar, &mut g);
+        let lhs: f64 = dn.iter().zip(&nbar).map(|(a, b)| a.dot(b)).sum();
+        let rhs: f64 = g.iter().zip(&dx).map(|(a, b)| a.dot(b)).sum();
+        assert!(
+            (lhs - rhs).abs() < 1e-10 * lhs.abs().max(1.0),
+            "{lhs} {rhs}"
+        );
+    }
+
+    #[test]
+    fn topology_finds_neighbours_and_boundaries() {
+        let quad = primitives::quad(1.0, 1.0, 1, 1);
+        let t = MeshTopology::new(&quad.triangles);
+        let boundary = t
+            .opposite
+            .iter()
+            .flatten()
+            .filter(|&&v| v == NO_VERTEX)
+            .count();
+        assert_eq!(boundary, 4);
+        let sphere = primitives::uv_sphere(1.0, 8, 12);
+        let t = MeshTopology::new(&sphere.triangles);
+        assert!(t.opposite.iter().flatten().all(|&v| v != NO_VERTEX));
+    }
+}
