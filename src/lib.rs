@@ -8,3 +8,4 @@ pub mod bench;
 pub mod mesh;
 pub mod progress;
 pub mod solver;
+pub mod render;
