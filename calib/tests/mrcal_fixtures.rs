@@ -113,6 +113,7 @@ fn gradients_match_mrcal() {
             .json
             .get("dq_dintrinsics")
             .map(|v| v.as_array().unwrap().iter().map(rows).collect());
+        let mut worst = 0.0f64;
         for (i, p) in pts.iter().enumerate() {
             let pr = f
                 .lens
@@ -121,8 +122,9 @@ fn gradients_match_mrcal() {
                 for j in 0..3 {
                     let want = dq_dp[i][k][j];
                     let got = pr.dq_dp[(k, j)];
+                    worst = worst.max((got - want).abs() / (1.0 + want.abs()));
                     assert!(
-                        (got - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                        (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
                         "{key} point {i}: dq_dp[{k}][{j}] {got} vs mrcal {want}"
                     );
                 }
@@ -130,13 +132,15 @@ fn gradients_match_mrcal() {
                     for j in 0..f.lens.num_intrinsics() {
                         let want = di[i][k][j];
                         let got = pr.dq_dintrinsics[(k, j)];
+                        worst = worst.max((got - want).abs() / (1.0 + want.abs()));
                         assert!(
-                            (got - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                            (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
                             "{key} point {i}: dq_dintrinsics[{k}][{j}] {got} vs mrcal {want}"
                         );
                     }
                 }
             }
         }
+        eprintln!("{key}: gradients vs mrcal, max |a - m| / (1 + |m|) = {worst:.2e}");
     }
 }

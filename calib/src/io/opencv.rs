@@ -591,3 +591,62 @@ fn scalar(ctx: &Ctx, s: &str, line: usize) -> Result<Node, CalibError> {
     };
     Ok(Node { line, value })
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use super::*;
+
+    fn ctx() -> Ctx {
+        Ctx {
+            path: PathBuf::from("t.yml"),
+        }
+    }
+
+    #[test]
+    fn yaml_subset_variants() {
+        // Comments, image_size as a flow list, float matrices, a 1-column vector, a block
+        // sequence and unknown keys.
+        let text = "%YAML:1.0\n---\n# calibration\nimage_size: [ 640, 480 ]\nflags: 0 # none\n\
+                    names:\n  - \"a\"\n  - b\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   \
+                    dt: f\n   data: [ 500., 0., 320., 0., 501., 240., 0., 0., 1. ]\n\
+                    distortion_coefficients: !!opencv-matrix\n   rows: 14\n   cols: 1\n   dt: d\n   \
+                    data: [ 0.1, -0.2, 0.001, 0.002, 0.03, 0, 0, 0, 0.001, 0, 0, 0, 0., 0. ]\n";
+        let cam = parse_yaml(&ctx(), text).unwrap();
+        assert_eq!(
+            cam.lens,
+            LensModel::OpenCv12,
+            "zero-tilt 14 maps to OPENCV12"
+        );
+        assert_eq!(cam.imager_size, (640, 480));
+        assert_eq!(&cam.intrinsics[..5], &[500.0, 501.0, 320.0, 240.0, 0.1]);
+        let tree = parse_yaml_tree(&ctx(), text).unwrap();
+        let names = tree.get("names").unwrap().value.as_seq().unwrap();
+        assert_eq!(names[1].value, Value::Str("b".into()));
+    }
+
+    #[test]
+    fn no_distortion_is_pinhole_and_width_needs_height() {
+        let base = "camera_matrix: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n  \
+                    data: [ 500., 0., 320., 0., 501., 240., 0., 0., 1. ]\n";
+        let cam = parse_yaml(
+            &ctx(),
+            &format!("{base}image_width: 64\nimage_height: 48\n"),
+        )
+        .unwrap();
+        assert_eq!(cam.lens, LensModel::Pinhole);
+        let e = parse_yaml(&ctx(), &format!("{base}image_width: 64\n")).unwrap_err();
+        assert!(e.to_string().contains("t.yml:6: expected both"), "{e}");
+        let e = parse_yaml(
+            &ctx(),
+            &format!("{base}image_width: -64\nimage_height: 48\n"),
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("expected a positive integer, got -64"),
+            "{e}"
+        );
+    }
+}

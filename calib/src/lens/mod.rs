@@ -402,9 +402,20 @@ mod tests {
         out
     }
 
-    fn test_points() -> Vec<Vector3<f64>> {
+    /// Points over the field of view of `lens`, out to near its edge: 40° for the pinhole-based
+    /// models, 65° for the stereographic ones (the splined fixtures span 120-130°).
+    fn test_points(lens: &LensModel) -> Vec<Vector3<f64>> {
+        let wide = matches!(
+            lens,
+            LensModel::Stereographic | LensModel::SplinedStereographic(_)
+        );
+        let angles: &[f64] = if wide {
+            &[0.05, 0.4, 0.8, 1.0, 1.13]
+        } else {
+            &[0.05, 0.3, 0.55, 0.7]
+        };
         let mut pts = Vec::new();
-        for (i, th) in [0.05f64, 0.3, 0.55, 0.7].iter().enumerate() {
+        for (i, th) in angles.iter().enumerate() {
             for k in 0..6 {
                 let ph = k as f64 * 1.1 + i as f64 * 0.37;
                 let r = 0.5 + 3.0 * k as f64;
@@ -414,57 +425,111 @@ mod tests {
         pts
     }
 
-    /// Central difference agrees with the analytic value to 1e-6 relative (with an absolute
-    /// floor of 1e-6 for entries that are ~0).
-    fn close(analytic: f64, numeric: f64) -> bool {
-        (analytic - numeric).abs() <= 1e-6 * numeric.abs().max(1.0)
+    /// Five-point central difference, error O(h⁴): lets `h` be large enough that rounding in
+    /// `q` (~1e-13 px) does not swamp small derivatives.
+    fn stencil(h: f64, f: impl Fn(f64) -> Vector2<f64>) -> Vector2<f64> {
+        (f(-2.0 * h) - f(2.0 * h) + (f(h) - f(-h)) * 8.0) / (12.0 * h)
+    }
+
+    /// The spline is a piecewise polynomial, so a difference stencil straddling a patch
+    /// boundary is no oracle there; nudge `p` until the stencil (±2h on every axis) stays in one
+    /// patch. Other models are smooth and `p` is returned as is.
+    fn inside_one_patch(lens: &LensModel, intr: &[f64], p: Vector3<f64>) -> Vector3<f64> {
+        let patch = |p: &Vector3<f64>| {
+            lens.project_sparse(intr, p)
+                .spline
+                .map(|s| (s.ix_start, s.iy_start))
+        };
+        let mut p = p;
+        for _ in 0..50 {
+            let h = 2e-3 * p.norm();
+            let here = patch(&p);
+            let same = (0..3).all(|j| {
+                [-h, h].iter().all(|d| {
+                    let mut a = p;
+                    a[j] += d;
+                    patch(&a) == here
+                })
+            });
+            if same {
+                return p;
+            }
+            p.x += 0.01 * p.norm();
+            p.y -= 0.007 * p.norm();
+        }
+        panic!("no smooth neighbourhood found near {p:?}");
+    }
+
+    /// Relative error of each analytic entry against the numeric one. Entries smaller than 1e-4
+    /// of their row's largest are compared at that floor: the difference quotient's rounding
+    /// noise (~2e-13 px / h) is larger than 1e-6 of them, so no difference oracle resolves them.
+    fn worst_relative(analytic: &DMatrix<f64>, numeric: &DMatrix<f64>) -> (f64, (usize, usize)) {
+        let mut worst = (0.0, (0, 0));
+        for k in 0..analytic.nrows() {
+            let scale = numeric.row(k).amax();
+            for j in 0..analytic.ncols() {
+                let n = numeric[(k, j)];
+                let e = (analytic[(k, j)] - n).abs() / n.abs().max(1e-4 * scale).max(1e-300);
+                if e > worst.0 {
+                    worst = (e, (k, j));
+                }
+            }
+        }
+        worst
     }
 
     #[test]
     fn jacobians_match_central_differences() {
         for (lens, intr) in test_models() {
-            for p in test_points() {
+            let mut worst = 0.0f64;
+            for p in test_points(&lens) {
+                let p = inside_one_patch(&lens, &intr, p);
                 let pr = lens.project(&intr, &p);
+                let mut num_p = DMatrix::zeros(2, 3);
                 for j in 0..3 {
-                    let h = 1e-6 * p.norm();
-                    let (mut a, mut b) = (p, p);
-                    a[j] += h;
-                    b[j] -= h;
-                    let num = (lens.project_q(&intr, &a) - lens.project_q(&intr, &b)) / (2.0 * h);
-                    for k in 0..2 {
-                        assert!(
-                            close(pr.dq_dp[(k, j)], num[k]),
-                            "{} p={p:?} dq{k}/dp{j}: {} vs {}",
-                            lens.name(),
-                            pr.dq_dp[(k, j)],
-                            num[k]
-                        );
-                    }
+                    let d = stencil(1e-3 * p.norm(), |d| {
+                        let mut a = p;
+                        a[j] += d;
+                        lens.project_q(&intr, &a)
+                    });
+                    num_p.set_column(j, &d);
                 }
+                let mut num_i = DMatrix::zeros(2, intr.len());
                 for j in 0..intr.len() {
-                    let h = 1e-5 * intr[j].abs().max(0.1);
-                    let (mut a, mut b) = (intr.clone(), intr.clone());
-                    a[j] += h;
-                    b[j] -= h;
-                    let num = (lens.project_q(&a, &p) - lens.project_q(&b, &p)) / (2.0 * h);
-                    for k in 0..2 {
-                        assert!(
-                            close(pr.dq_dintrinsics[(k, j)], num[k]),
-                            "{} p={p:?} dq{k}/dintrinsics{j}: {} vs {}",
-                            lens.name(),
-                            pr.dq_dintrinsics[(k, j)],
-                            num[k]
-                        );
-                    }
+                    let d = stencil(1e-2 * intr[j].abs().max(1.0), |d| {
+                        let mut a = intr.clone();
+                        a[j] += d;
+                        lens.project_q(&a, &p)
+                    });
+                    num_i.set_column(j, &d);
+                }
+                let ana_p = DMatrix::from_iterator(2, 3, pr.dq_dp.iter().copied());
+                for (what, a, n) in [
+                    ("dq/dp", &ana_p, &num_p),
+                    ("dq/dintrinsics", &pr.dq_dintrinsics, &num_i),
+                ] {
+                    let (e, (k, j)) = worst_relative(a, n);
+                    assert!(
+                        e < 1e-6,
+                        "{} p={p:?} {what}[{k}][{j}]: {} vs {} (relative {e:.2e})",
+                        lens.name(),
+                        a[(k, j)],
+                        n[(k, j)]
+                    );
+                    worst = worst.max(e);
                 }
             }
+            eprintln!(
+                "{}: worst relative Jacobian error vs central differences {worst:.2e}",
+                lens.name()
+            );
         }
     }
 
     #[test]
     fn unproject_inverts_project_for_every_model() {
         for (lens, intr) in test_models() {
-            for p in test_points() {
+            for p in test_points(&lens) {
                 let q = lens.project_q(&intr, &p);
                 let v = lens.unproject(&intr, &q);
                 let ang = v.cross(&p.normalize()).norm().atan2(v.dot(&p.normalize()));
