@@ -145,7 +145,7 @@ def main():
             json.dump(rec, f, indent=None)
             f.write("\n")
         summary[key] = int(ok.sum())
-    print("mrcal", mrcal.__version__ if hasattr(mrcal, "__version__") else "?", summary, file=sys.stderr)
+    print("fixtures written (unprojection pixels kept per model):", summary, file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -173,7 +173,8 @@ impl LensModel {
         }
     }
 
-    /// Projects a camera-frame point to pixels, with Jacobians.
+    /// Projects a camera-frame point to pixels, with Jacobians. `intrinsics` must hold
+    /// `num_intrinsics()` values (`CameraModel::new` checks); otherwise the result is NaN.
     pub fn project(&self, intrinsics: &[f64], p: &Vector3<f64>) -> Projection {
         self.project_sparse(intrinsics, p)
             .into_dense(self.num_intrinsics())
@@ -186,8 +187,17 @@ impl LensModel {
 
     /// Projects with the intrinsics gradient in sparse form (see [`SparseProjection`]).
     /// `intrinsics` must hold `num_intrinsics()` values (checked by `CameraModel::new`).
+    /// A slice of the wrong length gives NaNs rather than a panic.
     pub fn project_sparse(&self, intrinsics: &[f64], p: &Vector3<f64>) -> SparseProjection {
-        debug_assert_eq!(intrinsics.len(), self.num_intrinsics());
+        if intrinsics.len() != self.num_intrinsics() {
+            return SparseProjection {
+                q: Vector2::from_element(f64::NAN),
+                dq_dp: Matrix2x3::from_element(f64::NAN),
+                dq_dhead: [[f64::NAN; MAX_DENSE_INTRINSICS]; 2],
+                n_head: self.num_intrinsics().min(MAX_DENSE_INTRINSICS),
+                spline: None,
+            };
+        }
         // The scale-free coordinate u(p) and du/dp.
         let (u, du_dp) = match self {
             Self::Stereographic | Self::SplinedStereographic(_) => stereographic::u_of_p(p),
@@ -241,6 +251,9 @@ impl LensModel {
     /// `u` otherwise (docs/conventions.md, "Lens models", unprojection). Returns NaNs when the
     /// iteration does not converge (a pixel outside the region where the model is invertible).
     pub fn unproject(&self, intrinsics: &[f64], q: &Vector2<f64>) -> Vector3<f64> {
+        if intrinsics.len() != self.num_intrinsics() {
+            return Vector3::from_element(f64::NAN);
+        }
         let v = self.unproject_raw(intrinsics, q);
         if v.iter().all(|x| x.is_finite()) {
             v
@@ -547,6 +560,16 @@ mod tests {
         let dense = sp.dq_dintrinsics_dense(lens.num_intrinsics());
         let nonzero = dense.iter().filter(|v| **v != 0.0).count();
         assert!(nonzero <= 4 + 2 * 9, "{nonzero} non-zero entries");
+    }
+
+    #[test]
+    fn wrong_intrinsics_length_gives_nan_not_panic() {
+        let lens = LensModel::OpenCv8;
+        let p = lens.project(&[1.0, 2.0], &Vector3::new(0.0, 0.0, 1.0));
+        assert!(p.q.iter().all(|v| v.is_nan()));
+        assert_eq!(p.dq_dintrinsics.ncols(), 12);
+        assert!(p.dq_dintrinsics.iter().all(|v| v.is_nan()));
+        assert!(lens.unproject(&[1.0], &Vector2::new(0.0, 0.0)).x.is_nan());
     }
 
     #[test]
