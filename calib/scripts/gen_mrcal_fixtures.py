@@ -98,8 +98,34 @@ def write_opencv_tilted():
     fs.release()
 
 
+def write_with_optional_keys():
+    """A model with every optional key as mrcal writes them: valid_intrinsics_region,
+    icam_intrinsics and optimization_inputs. A real optimization_inputs needs a whole
+    calibration solve; to keep the fixture small this serialises a small inputs dict with mrcal's
+    own serialiser (base-85 npz in a bytes literal, exactly the writer's format) and sets it on the
+    model before mrcal writes it. The Rust side keeps the bytes opaque, so their content only
+    has to be what mrcal writes and reads."""
+    from mrcal.cameramodel import _serialize_optimization_inputs, _deserialize_optimization_inputs
+    intr = np.array([700.0, 707.0, 639.3, 481.7, -0.21, 0.08, 0.0012, -0.0007])
+    region = np.array([[0, 0], [1279, 0], [1279, 959], [640.5, 980.25], [0, 959], [0, 0]], float)
+    m = mrcal.cameramodel(intrinsics=("LENSMODEL_OPENCV4", intr), imagersize=np.array([W, H]),
+                          extrinsics_rt_fromref=np.array([0.2, 0.1, -0.3, 1.0, 2.0, 3.0]),
+                          valid_intrinsics_region=region)
+    inputs = dict(intrinsics=intr.reshape(1, -1), lensmodel="LENSMODEL_OPENCV4",
+                  imagersizes=np.array([[W, H]], dtype=np.int32), do_optimize_intrinsics_core=True)
+    m._optimization_inputs_string = _serialize_optimization_inputs(inputs)
+    m._icam_intrinsics = 1
+    path = os.path.join(OUT, "optional_keys.cameramodel")
+    m.write(path)
+    back = mrcal.cameramodel(path)
+    assert back.icam_intrinsics() == 1
+    assert np.array_equal(_deserialize_optimization_inputs(back._optimization_inputs_string)["intrinsics"],
+                          intr.reshape(1, -1))
+
+
 def main():
     write_opencv_tilted()
+    write_with_optional_keys()
     os.makedirs(OUT, exist_ok=True)
     summary = {}
     for key, (lensmodel, intrinsics, max_angle) in MODELS.items():

@@ -214,3 +214,28 @@ fn full_precision_round_trip_of_awkward_numbers() {
     ];
     assert_round_trip(&cam, "awkward.cameramodel");
 }
+
+#[test]
+fn optional_keys_as_mrcal_writes_them() {
+    let cam = read_camera_file(&fixtures().join("optional_keys.cameramodel")).unwrap();
+    let region = cam.valid_intrinsics_region.as_ref().unwrap();
+    assert_eq!(region.len(), 6);
+    assert_eq!(region[3], [640.5, 980.25]);
+    assert_eq!(cam.icam_intrinsics, Some(1));
+    let oi = cam.optimization_inputs.as_ref().unwrap();
+    assert!(
+        oi.len() > 500 && oi.starts_with(b"P)h>@"),
+        "base-85 npz, {} bytes",
+        oi.len()
+    );
+    assert_round_trip(&cam, "optional_keys.cameramodel");
+}
+
+#[test]
+fn legacy_icam_key() {
+    let text = "{'lensmodel': 'LENSMODEL_PINHOLE', 'intrinsics': [1, 1, 0, 0], \
+                'extrinsics': [0, 0, 0, 0, 0, 0], 'imagersize': [10, 10], \
+                'icam_intrinsics_optimization_inputs': 3}";
+    let cam = parse_cameramodel_str(text, Path::new("old.cameramodel")).unwrap();
+    assert_eq!(cam.icam_intrinsics, Some(3));
+}

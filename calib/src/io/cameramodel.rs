@@ -143,7 +143,11 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
             }
         };
     }
-    if let Some(n) = root.get("icam_intrinsics") {
+    // `icam_intrinsics_optimization_inputs` is the older spelling mrcal still reads.
+    if let Some(n) = root
+        .get("icam_intrinsics")
+        .or_else(|| root.get("icam_intrinsics_optimization_inputs"))
+    {
         cam.icam_intrinsics = match n.value {
             Value::Int(i) => Some(i),
             Value::None => None,
