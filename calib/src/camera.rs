@@ -3,7 +3,9 @@
 
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
-use crate::lens::Projection;
+use std::path::Path;
+
+use crate::lens::{Projection, SparseProjection};
 use crate::{CalibError, LensModel, RigidTransform};
 
 #[derive(Clone, Debug, PartialEq)]
@@ -65,12 +67,30 @@ impl CameraModel {
         self.lens.project(&self.intrinsics, p_cam)
     }
 
+    /// Projection with the intrinsics gradient kept sparse (what a solver wants for the
+    /// splined model); see `lens::SparseProjection`.
+    pub fn project_sparse(&self, p_cam: &Vector3<f64>) -> SparseProjection {
+        self.lens.project_sparse(&self.intrinsics, p_cam)
+    }
+
+    /// Reads an mrcal `.cameramodel` or an OpenCV FileStorage YAML/JSON camera file
+    /// (`crate::read_camera_file`).
+    pub fn read(path: &Path) -> Result<Self, CalibError> {
+        crate::io::read_camera_file(path)
+    }
+
+    /// Writes an mrcal `.cameramodel` at full precision (`crate::write_cameramodel`).
+    pub fn write(&self, path: &Path) -> Result<(), CalibError> {
+        crate::io::write_cameramodel(path, self)
+    }
+
     /// Reference-frame point to pixel.
     pub fn project_reference(&self, p_ref: &Vector3<f64>) -> Vector2<f64> {
         self.project(&self.rt_cam_ref.apply(p_ref))
     }
 
-    /// Pixel to unit observation vector in the camera frame.
+    /// Pixel to unit observation vector in the camera frame; NaNs where the lens model cannot be
+    /// inverted (docs/conventions.md, "Lens models", unprojection).
     pub fn unproject(&self, q: &Vector2<f64>) -> Vector3<f64> {
         self.lens.unproject(&self.intrinsics, q)
     }

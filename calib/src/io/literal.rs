@@ -220,7 +220,14 @@ impl<'a> Lexer<'a> {
                 break;
             }
         }
-        // Python spellings of special floats never appear as literals; `inf`/`nan` are words.
+        // A sign before a word: `-inf`, `+nan` (what Python prints for non-finite floats).
+        if self.pos == start + 1 && self.peek_byte().is_some_and(|c| c.is_ascii_alphabetic()) {
+            while self.peek_byte().is_some_and(|c| c.is_ascii_alphanumeric()) {
+                self.pos += 1;
+            }
+            let word = String::from_utf8_lossy(&self.src[start..self.pos]).into_owned();
+            return err(self.line, format!("'{word}' is not a finite number"));
+        }
         let text = String::from_utf8_lossy(&self.src[start..self.pos]).replace('_', "");
         Ok(Tok::Num(text))
     }
@@ -591,6 +598,12 @@ mod tests {
         assert!(e.message.contains("overflows"), "{}", e.message);
         let e = parse("{'a': __import__('os')}").unwrap_err();
         assert!(e.message.contains("never evaluated"), "{}", e.message);
+        let e = parse("{'a': [1, -inf]}").unwrap_err();
+        assert!(
+            e.message.contains("'-inf' is not a finite number"),
+            "{}",
+            e.message
+        );
         let e = parse("{'a': 'abc}").unwrap_err();
         assert!(e.message.contains("unterminated string"), "{}", e.message);
         let e = parse(&"[".repeat(1000)).unwrap_err();
