@@ -137,10 +137,10 @@ def main():
         m.write(path)
         m = mrcal.cameramodel(path)  # re-read: references from what the file holds
         lm, intr = m.intrinsics()
-        p = random_points(40, max_angle)
+        p = random_points(80, max_angle)
         q, dq_dp, dq_di = mrcal.project(p, lm, intr, get_gradients=True)
         # Pixels to unproject: the projections plus random pixels over the imager incl. corners.
-        pix = np.concatenate([q, rng.uniform([0, 0], [W - 1, H - 1], (20, 2)),
+        pix = np.concatenate([q, rng.uniform([0, 0], [W - 1, H - 1], (100, 2)),
                               np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float)])
         v = mrcal.unproject(pix, lm, intr, normalize=True)
         # mrcal returns zeros (or NaN) where its solver fails, e.g. past the fold of a strong
