@@ -123,6 +123,7 @@ fn opencv_models_match_cv_project_points() {
             worst = worst.max((got - Vector2::new(q[0], q[1])).norm());
         }
         assert!(worst < 1e-6, "{key}: {worst} px from cv::projectPoints");
+        eprintln!("{key}: max |q - cv::projectPoints| = {worst:.2e} px");
     }
 }
 
