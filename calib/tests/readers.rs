@@ -240,3 +240,17 @@ fn legacy_icam_key() {
     let cam = parse_cameramodel_str(text, Path::new("old.cameramodel")).unwrap();
     assert_eq!(cam.icam_intrinsics, Some(3));
 }
+
+#[test]
+fn byte_order_mark_is_ignored() {
+    for key in [
+        "opencv8.cameramodel",
+        "opencv8_opencv.yml",
+        "opencv8_opencv.json",
+    ] {
+        let path = fixtures().join(key);
+        let text = format!("\u{feff}{}", std::fs::read_to_string(&path).unwrap());
+        let (cam, _) = parse_camera_str(&text, &path).unwrap();
+        assert_eq!(cam.lens, LensModel::OpenCv8, "{key}");
+    }
+}

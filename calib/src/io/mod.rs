@@ -63,6 +63,7 @@ pub fn parse_camera_str(
     text: &str,
     path: &Path,
 ) -> Result<(CameraModel, CameraFileFormat), CalibError> {
+    let text = strip_bom(text);
     let ctx = Ctx {
         path: path.to_path_buf(),
     };
@@ -80,6 +81,7 @@ pub fn parse_camera_str(
 
 /// Parses the text of an mrcal `.cameramodel`; `path` only names the source in errors.
 pub fn parse_cameramodel_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
+    let text = strip_bom(text);
     let ctx = Ctx {
         path: path.to_path_buf(),
     };
@@ -89,6 +91,7 @@ pub fn parse_cameramodel_str(text: &str, path: &Path) -> Result<CameraModel, Cal
 
 /// Parses the text of an OpenCV FileStorage camera file, YAML or JSON.
 pub fn parse_opencv_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
+    let text = strip_bom(text);
     let ctx = Ctx {
         path: path.to_path_buf(),
     };
@@ -106,9 +109,14 @@ pub fn write_cameramodel(path: &Path, cam: &CameraModel) -> Result<(), CalibErro
     cameramodel::write(path, cam)
 }
 
+/// Editors on Windows may start a file with a byte-order mark.
+fn strip_bom(text: &str) -> &str {
+    text.strip_prefix('\u{feff}').unwrap_or(text)
+}
+
 /// The text from the first line that is neither blank nor a `#` comment.
 fn first_significant(text: &str) -> &str {
-    let mut rest = text.trim_start_matches('\u{feff}');
+    let mut rest = text;
     loop {
         let t = rest.trim_start();
         if let Some(after) = t.strip_prefix('#') {
