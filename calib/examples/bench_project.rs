@@ -50,12 +50,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for _ in 0..runs {
         let t = Instant::now();
         for (c, qc) in pts.chunks(chunk).zip(q_all.chunks_mut(2 * chunk)) {
-            sparse_out.clear();
+            sparse_out.resize(c.len(), lens.project_sparse(intr, &c[0]));
             pool.install(|| {
-                c.par_iter()
-                    .with_min_len(TASK)
-                    .map(|p| lens.project_sparse(intr, p))
-                    .collect_into_vec(&mut sparse_out)
+                c.par_chunks(TASK)
+                    .zip(sparse_out.par_chunks_mut(TASK))
+                    .for_each_init(Vec::new, |buf, (pc, oc)| {
+                        lens.project_sparse_batch(intr, pc, buf);
+                        oc.copy_from_slice(buf);
+                    })
             });
             for (o, s) in qc.chunks_exact_mut(2).zip(&sparse_out) {
                 o[0] = s.q.x;
@@ -80,9 +82,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .zip(q[..2 * n].par_chunks_mut(2 * TASK))
                     .zip(dq_dp[..6 * n].par_chunks_mut(6 * TASK))
                     .zip(dq_di[..2 * nint * n].par_chunks_mut(2 * nint * TASK))
-                    .for_each(|(((pc, qc), jc), ic)| {
-                        for (i, p) in pc.iter().enumerate() {
-                            let s = lens.project_sparse(intr, p);
+                    .for_each_init(Vec::new, |buf, (((pc, qc), jc), ic)| {
+                        lens.project_sparse_batch(intr, pc, buf);
+                        for (i, s) in buf.iter().enumerate() {
                             qc[2 * i] = s.q.x;
                             qc[2 * i + 1] = s.q.y;
                             for k in 0..2 {

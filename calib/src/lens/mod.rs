@@ -189,6 +189,40 @@ impl LensModel {
     /// `intrinsics` must hold `num_intrinsics()` values (checked by `CameraModel::new`).
     /// A slice of the wrong length gives NaNs rather than a panic.
     pub fn project_sparse(&self, intrinsics: &[f64], p: &Vector3<f64>) -> SparseProjection {
+        self.project_sparse_with(intrinsics, p, self.spline_spacing())
+    }
+
+    /// [`LensModel::project_sparse`] over many points, into `out` (cleared first). The same
+    /// results, with the per-model constants computed once.
+    pub fn project_sparse_batch(
+        &self,
+        intrinsics: &[f64],
+        points: &[Vector3<f64>],
+        out: &mut Vec<SparseProjection>,
+    ) {
+        let spu = self.spline_spacing();
+        out.clear();
+        out.extend(
+            points
+                .iter()
+                .map(|p| self.project_sparse_with(intrinsics, p, spu)),
+        );
+    }
+
+    /// Knots per unit of `u` for the splined model (0 otherwise).
+    fn spline_spacing(&self) -> f64 {
+        match self {
+            Self::SplinedStereographic(cfg) => cfg.segments_per_u(),
+            _ => 0.0,
+        }
+    }
+
+    fn project_sparse_with(
+        &self,
+        intrinsics: &[f64],
+        p: &Vector3<f64>,
+        spu: f64,
+    ) -> SparseProjection {
         if intrinsics.len() != self.num_intrinsics() {
             return SparseProjection {
                 q: Vector2::from_element(f64::NAN),
@@ -222,7 +256,7 @@ impl LensModel {
                 (d, dd_du)
             }
             Self::SplinedStereographic(cfg) => {
-                let (d, dd_du, grad) = splined::distort(cfg, &intrinsics[4..], &u);
+                let (d, dd_du, grad) = splined::distort(cfg, spu, &intrinsics[4..], &u);
                 out.spline = Some(grad);
                 (d, dd_du)
             }
@@ -278,8 +312,9 @@ impl LensModel {
             }
             Self::SplinedStereographic(cfg) => {
                 let cp = &intrinsics[4..];
+                let spu = cfg.segments_per_u();
                 match newton_invert(&target, |u| {
-                    let (d, dd_du, _) = splined::distort(cfg, cp, u);
+                    let (d, dd_du, _) = splined::distort(cfg, spu, cp, u);
                     (d, dd_du)
                 }) {
                     Some(u) => stereographic::p_of_u(&u),
@@ -560,6 +595,21 @@ mod tests {
         let dense = sp.dq_dintrinsics_dense(lens.num_intrinsics());
         let nonzero = dense.iter().filter(|v| **v != 0.0).count();
         assert!(nonzero <= 4 + 2 * 9, "{nonzero} non-zero entries");
+    }
+
+    #[test]
+    fn batch_equals_single() {
+        for (lens, intr) in test_models() {
+            let pts = test_points(&lens);
+            let mut out = Vec::new();
+            lens.project_sparse_batch(&intr, &pts, &mut out);
+            for (p, b) in pts.iter().zip(&out) {
+                let s = lens.project_sparse(&intr, p);
+                assert_eq!(s.q, b.q);
+                assert_eq!(s.dq_dp, b.dq_dp);
+                assert_eq!(s.spline, b.spline);
+            }
+        }
     }
 
     #[test]

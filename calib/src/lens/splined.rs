@@ -89,12 +89,13 @@ fn locate(order: u8, i: f64, n: usize) -> (usize, f64) {
 }
 
 /// `d(u) = u + δ(u)`, `dd/du`, and the control-point weights.
+/// `spu` is `cfg.segments_per_u()`, hoisted out of per-point loops by the caller.
 pub(super) fn distort(
     cfg: &SplineConfig,
+    spu: f64,
     cp: &[f64],
     u: &Vector2<f64>,
 ) -> (Vector2<f64>, Matrix2<f64>, SplineGradient) {
-    let spu = cfg.segments_per_u();
     let ix = u.x * spu + (cfg.nx as f64 - 1.0) / 2.0;
     let iy = u.y * spu + (cfg.ny as f64 - 1.0) / 2.0;
     let (ix_start, x) = locate(cfg.order, ix, cfg.nx);
