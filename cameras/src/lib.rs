@@ -1,3 +1,14 @@
 //! A shoot's cameras and their plates: reading and writing plates with their bit depth, and
 //! undistorting them to the pinhole cameras the renderer uses (docs/conventions.md,
-//! "Undistortion").
+//! "Undistortion"), plus the calibration checks behind `facesolve calib` (field of view,
+//! distortion maps, projection differences, stereo rectification).
+
+pub mod camera_set;
+pub mod example_rig;
+pub mod plate;
+pub mod undistort;
+pub mod validate;
+
+pub use camera_set::{CameraSet, CameraSetError, PlatePattern, PlateSequence, ShootCamera};
+pub use plate::{ColorEncoding, LinearImage, Plate, PlateData, PlateError, SampleType};
+pub use undistort::{FovPolicy, Interpolation, UndistortError, Undistorter};
