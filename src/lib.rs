@@ -6,3 +6,4 @@ pub use facesolve_cameras as cameras;
 
 pub mod mesh;
 pub mod progress;
+pub mod rig;

@@ -21,12 +21,17 @@ pub enum Command {
     /// Inspect and validate camera calibrations.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// Inspect a face rig and draw its shapes.
+    #[command(subcommand)]
+    Rig(rig::RigCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
+        Command::Rig(c) => rig::run(c),
     }
 }
 
 mod calib;
+mod rig;

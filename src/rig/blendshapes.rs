@@ -1,0 +1,369 @@
+//! The demo rig's procedural blendshapes and jaw weights, authored from semantic regions of the
+//! canonical face mesh (src/rig/regions.rs). Each shape is a smooth displacement field anchored on
+//! landmarks; docs/rig.md describes and pictures them. Sizes below are in centimetres (`CM`), the
+//! mesh is in metres.
+
+use nalgebra::Vector3;
+
+use super::regions::*;
+
+pub const CM: f64 = 0.01;
+
+/// Names of the demo blendshapes, in rig order.
+pub const DEMO_SHAPES: [&str; 17] = [
+    "smile_L",
+    "smile_R",
+    "frown_L",
+    "frown_R",
+    "stretch_L",
+    "stretch_R",
+    "pucker",
+    "funnel",
+    "upper_lip_up",
+    "lower_lip_down",
+    "lips_press",
+    "brow_up",
+    "brow_down_L",
+    "brow_down_R",
+    "blink_L",
+    "blink_R",
+    "cheek_puff",
+];
+
+pub fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// 1 at distance 0, 0 beyond `radius`, smooth in between.
+fn falloff(d: f64, radius: f64) -> f64 {
+    1.0 - smoothstep(0.0, radius, d)
+}
+
+/// The canonical face with the landmark contours the shapes are built from.
+pub struct FaceGeometry<'a> {
+    pub p: &'a [Vector3<f64>],
+    upper_inner: Vec<Vector3<f64>>,
+    lower_inner: Vec<Vector3<f64>>,
+    lip_polygon: Vec<Vector3<f64>>,
+}
+
+fn contour(p: &[Vector3<f64>], idx: &[usize]) -> Vec<Vector3<f64>> {
+    idx.iter().map(|&i| p[i]).collect()
+}
+
+/// Linear interpolation of a contour (sorted by increasing x) at `x`, clamped at its ends.
+pub fn at_x(c: &[Vector3<f64>], x: f64) -> Vector3<f64> {
+    if x <= c[0].x {
+        return c[0];
+    }
+    for w in c.windows(2) {
+        if x <= w[1].x {
+            let t = (x - w[0].x) / (w[1].x - w[0].x).max(1e-12);
+            return w[0] + (w[1] - w[0]) * t;
+        }
+    }
+    *c.last().expect("non-empty contour")
+}
+
+impl<'a> FaceGeometry<'a> {
+    pub fn new(p: &'a [Vector3<f64>]) -> Self {
+        let mut lip_polygon = contour(p, &LIP_UPPER_OUTER);
+        lip_polygon.extend(LIP_LOWER_OUTER[1..10].iter().rev().map(|&i| p[i]));
+        Self {
+            p,
+            upper_inner: contour(p, &LIP_UPPER_INNER),
+            lower_inner: contour(p, &LIP_LOWER_INNER),
+            lip_polygon,
+        }
+    }
+
+    /// Height of the lip parting line at `x` (mean of the inner contours), and half the gap.
+    pub fn lip_line(&self, x: f64) -> (f64, f64) {
+        let u = at_x(&self.upper_inner, x).y;
+        let l = at_x(&self.lower_inner, x).y;
+        (0.5 * (u + l), 0.5 * (u - l))
+    }
+
+    fn mouth_centre(&self) -> Vector3<f64> {
+        0.5 * (self.p[LIP_UPPER_INNER[5]] + self.p[LIP_LOWER_INNER[5]])
+    }
+
+    fn corner_half_width(&self) -> f64 {
+        0.5 * (self.p[MOUTH_CORNER_L].x - self.p[MOUTH_CORNER_R].x)
+    }
+
+    /// Whether `q` lies on the lips (inside the outer lip contour, seen from the front).
+    pub fn on_lips(&self, q: &Vector3<f64>) -> bool {
+        let poly = &self.lip_polygon;
+        let mut inside = false;
+        let mut j = poly.len() - 1;
+        for i in 0..poly.len() {
+            let (a, b) = (poly[i], poly[j]);
+            if (a.y > q.y) != (b.y > q.y) && q.x < (b.x - a.x) * (q.y - a.y) / (b.y - a.y) + a.x {
+                inside = !inside;
+            }
+            j = i;
+        }
+        inside
+    }
+
+    /// 1 on the lips, falling to 0 `reach` beyond the outer lip contour (front view).
+    fn lip_weight(&self, q: &Vector3<f64>, reach: f64) -> f64 {
+        if self.on_lips(q) {
+            return 1.0;
+        }
+        let d = self
+            .lip_polygon
+            .iter()
+            .map(|c| ((c.x - q.x).powi(2) + (c.y - q.y).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        falloff(d, reach)
+    }
+
+    /// Side mask: 1 on the `side` half of the face (+1 left, -1 right), 0 on the other.
+    fn side_mask(q: &Vector3<f64>, side: f64) -> f64 {
+        smoothstep(-0.3 * CM, 0.8 * CM, side * q.x)
+    }
+
+    fn field(&self, f: impl Fn(&Vector3<f64>) -> Vector3<f64>) -> Vec<Vector3<f64>> {
+        self.p.iter().map(f).collect()
+    }
+
+    /// Jaw skinning weights: 1 below the lip parting line, 0 above it, sharp between the lips
+    /// and widening towards the ears, where the line rises to the jaw joint.
+    pub fn jaw_weights(&self) -> Vec<f64> {
+        let xc = self.p[LIP_UPPER_INNER[10]].x;
+        let (yc, _) = self.lip_line(xc);
+        let ear_x = 7.3 * CM;
+        let ear_y = -1.5 * CM;
+        self.p
+            .iter()
+            .map(|q| {
+                let ax = q.x.abs();
+                let (line, band) = if ax <= xc {
+                    (self.lip_line(q.x).0, 0.3 * CM)
+                } else {
+                    let t = ((ax - xc) / (ear_x - xc)).max(0.0);
+                    (yc + t * (ear_y - yc), 0.3 * CM + t * 2.7 * CM)
+                };
+                smoothstep(0.0, 1.0, (line - q.y) / band + 0.5)
+            })
+            .collect()
+    }
+
+    /// Mouth corner pulled up, out and back, with the cheek raised.
+    pub fn smile(&self, side: f64) -> Vec<Vector3<f64>> {
+        let corner = self.p[if side > 0.0 {
+            MOUTH_CORNER_L
+        } else {
+            MOUTH_CORNER_R
+        }];
+        let cheek = corner + Vector3::new(side * 1.2 * CM, 2.3 * CM, -0.3 * CM);
+        self.field(|q| {
+            let m = Self::side_mask(q, side);
+            let g = falloff((q - corner).norm(), 2.6 * CM) * m;
+            let c = falloff((q - cheek).norm(), 2.4 * CM) * m;
+            Vector3::new(side * 0.45 * CM, 0.55 * CM, -0.25 * CM) * g
+                + Vector3::new(0.0, 0.3 * CM, 0.1 * CM) * c
+        })
+    }
+
+    /// Mouth corner pulled down and slightly out.
+    pub fn frown(&self, side: f64) -> Vec<Vector3<f64>> {
+        let corner = self.p[if side > 0.0 {
+            MOUTH_CORNER_L
+        } else {
+            MOUTH_CORNER_R
+        }];
+        let below = corner + Vector3::new(0.2 * side * CM, -1.2 * CM, 0.0);
+        self.field(|q| {
+            let m = Self::side_mask(q, side);
+            let g = falloff((q - corner).norm(), 2.2 * CM) * m;
+            let h = falloff((q - below).norm(), 1.8 * CM) * m;
+            Vector3::new(side * 0.15 * CM, -0.55 * CM, 0.0) * g
+                + Vector3::new(0.0, -0.15 * CM, 0.05 * CM) * h
+        })
+    }
+
+    /// Mouth corner pulled straight out, lips flattened against the teeth.
+    pub fn stretch(&self, side: f64) -> Vec<Vector3<f64>> {
+        let corner = self.p[if side > 0.0 {
+            MOUTH_CORNER_L
+        } else {
+            MOUTH_CORNER_R
+        }];
+        self.field(|q| {
+            let m = Self::side_mask(q, side);
+            let g = falloff((q - corner).norm(), 2.8 * CM) * m;
+            Vector3::new(side * 0.6 * CM, -0.15 * CM, -0.2 * CM) * g
+        })
+    }
+
+    /// Lips gathered towards the centre and pushed forward.
+    pub fn pucker(&self) -> Vec<Vector3<f64>> {
+        let c = self.mouth_centre();
+        let hw = self.corner_half_width();
+        self.field(|q| {
+            let g = self.lip_weight(q, 1.2 * CM);
+            let across = (1.0 - ((q.x - c.x) / (1.6 * hw)).powi(2)).max(0.0);
+            Vector3::new(-0.35 * (q.x - c.x), -0.1 * (q.y - c.y), 0.55 * CM * across) * g
+        })
+    }
+
+    /// Lips pushed forward and parted into an O.
+    pub fn funnel(&self) -> Vec<Vector3<f64>> {
+        let c = self.mouth_centre();
+        let hw = self.corner_half_width();
+        self.field(|q| {
+            let g = self.lip_weight(q, 1.0 * CM);
+            let (line, _) = self.lip_line(q.x);
+            let across = (1.0 - ((q.x - c.x) / hw).powi(2)).max(0.0);
+            let open = if q.y >= line { 0.3 * CM } else { -0.35 * CM } * across;
+            Vector3::new(-0.25 * (q.x - c.x), open, 0.4 * CM * across) * g
+        })
+    }
+
+    /// Upper lip raised between the corners, fading to the base of the nose.
+    pub fn upper_lip_up(&self) -> Vec<Vector3<f64>> {
+        let hw = self.corner_half_width();
+        let nose = self.p[SUBNASALE].y;
+        self.field(|q| {
+            let (line, _) = self.lip_line(q.x);
+            if q.y < line {
+                return Vector3::zeros();
+            }
+            let across = (1.0 - (q.x / (1.15 * hw)).powi(2)).max(0.0);
+            let up = 1.0 - smoothstep(line, nose, q.y);
+            Vector3::new(0.0, 0.35 * CM, 0.1 * CM) * (across * up)
+        })
+    }
+
+    /// Lower lip pulled down between the corners, fading towards the chin.
+    pub fn lower_lip_down(&self) -> Vec<Vector3<f64>> {
+        let hw = self.corner_half_width();
+        self.field(|q| {
+            let (line, _) = self.lip_line(q.x);
+            if q.y >= line {
+                return Vector3::zeros();
+            }
+            let across = (1.0 - (q.x / (1.15 * hw)).powi(2)).max(0.0);
+            let down = 1.0 - smoothstep(0.0, 1.8 * CM, line - q.y);
+            Vector3::new(0.0, -0.35 * CM, 0.1 * CM) * (across * down)
+        })
+    }
+
+    /// Lips pressed together: the inner contours meet at the parting line, lips thin and roll in.
+    pub fn lips_press(&self) -> Vec<Vector3<f64>> {
+        self.field(|q| {
+            let (line, half_gap) = self.lip_line(q.x);
+            let g = self.lip_weight(q, 0.6 * CM);
+            let d = (q.y - line).abs();
+            let close = half_gap * (1.0 - smoothstep(half_gap, half_gap + 1.0 * CM, d));
+            let dy = if q.y >= line { -close } else { close };
+            Vector3::new(0.0, dy, -0.12 * CM) * g
+        })
+    }
+
+    fn brow_weight(&self, q: &Vector3<f64>, brow: &[usize], reach: f64) -> f64 {
+        let d = brow
+            .iter()
+            .map(|&i| (self.p[i] - q).norm())
+            .fold(f64::INFINITY, f64::min);
+        falloff(d, reach)
+    }
+
+    /// Both brows raised, the forehead following.
+    pub fn brow_up(&self) -> Vec<Vector3<f64>> {
+        let eye_top = self.p[EYE_L_UPPER[4]].y;
+        self.field(|q| {
+            let g =
+                self.brow_weight(q, &BROW_L, 2.2 * CM)
+                    .max(self.brow_weight(q, &BROW_R, 2.2 * CM));
+            let above_eye = smoothstep(eye_top, eye_top + 0.9 * CM, q.y);
+            Vector3::new(0.0, 0.6 * CM, 0.05 * CM) * (g * above_eye)
+        })
+    }
+
+    /// One brow lowered and drawn towards the nose.
+    pub fn brow_down(&self, side: f64) -> Vec<Vector3<f64>> {
+        let brow: &[usize] = if side > 0.0 { &BROW_L } else { &BROW_R };
+        let eye_top = self.p[EYE_L_UPPER[4]].y;
+        self.field(|q| {
+            let g = self.brow_weight(q, brow, 1.8 * CM) * Self::side_mask(q, side);
+            let above_eye = smoothstep(eye_top, eye_top + 0.9 * CM, q.y);
+            Vector3::new(-side * 0.2 * CM, -0.4 * CM, 0.0) * (g * above_eye)
+        })
+    }
+
+    /// The upper lid closes onto the lower lid (which rises a quarter of the way).
+    pub fn blink(&self, side: f64) -> Vec<Vector3<f64>> {
+        let (up, lo): (&[usize], &[usize]) = if side > 0.0 {
+            (&EYE_L_UPPER, &EYE_L_LOWER)
+        } else {
+            (&EYE_R_UPPER, &EYE_R_LOWER)
+        };
+        let up = contour(self.p, up);
+        let lo = contour(self.p, lo);
+        let (x0, x1) = (up[0].x, up[up.len() - 1].x);
+        self.field(|q| {
+            if q.x < x0 - 0.2 * CM || q.x > x1 + 0.2 * CM {
+                return Vector3::zeros();
+            }
+            let u = at_x(&up, q.x);
+            let l = at_x(&lo, q.x);
+            let meet = l + (u - l) * 0.25;
+            if q.y >= u.y - 1e-9 {
+                (meet - u) * falloff(q.y - u.y, 0.9 * CM)
+            } else if q.y <= l.y + 1e-9 {
+                (meet - l) * falloff(l.y - q.y, 0.5 * CM)
+            } else {
+                // Between the lids no canonical vertex lies; this keeps the field continuous.
+                let t = (q.y - l.y) / (u.y - l.y);
+                (meet - l) * (1.0 - t) + (meet - u) * t
+            }
+        })
+    }
+
+    /// Both cheeks pushed out, as when blowing air into the mouth.
+    pub fn cheek_puff(&self) -> Vec<Vector3<f64>> {
+        let c = self.mouth_centre();
+        let cheeks = [
+            c + Vector3::new(3.3 * CM, 0.8 * CM, -1.2 * CM),
+            c + Vector3::new(-3.3 * CM, 0.8 * CM, -1.2 * CM),
+        ];
+        self.field(|q| {
+            cheeks
+                .iter()
+                .map(|k| {
+                    let g = falloff((q - k).norm(), 2.8 * CM);
+                    Vector3::new(k.x.signum() * 0.35 * CM, 0.0, 0.2 * CM) * g
+                })
+                .sum()
+        })
+    }
+
+    /// Every demo shape, dense over the face vertices, in [`DEMO_SHAPES`] order.
+    pub fn all_shapes(&self) -> Vec<(&'static str, Vec<Vector3<f64>>)> {
+        let fields = vec![
+            self.smile(1.0),
+            self.smile(-1.0),
+            self.frown(1.0),
+            self.frown(-1.0),
+            self.stretch(1.0),
+            self.stretch(-1.0),
+            self.pucker(),
+            self.funnel(),
+            self.upper_lip_up(),
+            self.lower_lip_down(),
+            self.lips_press(),
+            self.brow_up(),
+            self.brow_down(1.0),
+            self.brow_down(-1.0),
+            self.blink(1.0),
+            self.blink(-1.0),
+            self.cheek_puff(),
+        ];
+        DEMO_SHAPES.iter().copied().zip(fields).collect()
+    }
+}

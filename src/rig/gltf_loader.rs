@@ -1,0 +1,439 @@
+//! glTF 2.0 rigs (.gltf or .glb) through the `gltf` crate: the mesh with the most morph targets
+//! (its primitives joined), morph targets as blendshapes (named by the mesh's
+//! `extras.targetNames`), and a skin whose joint named "jaw" (or containing "jaw") drives the lower
+//! face. glTF is in metres, +y up, front +z: the rig frame (docs/conventions.md, section "Rig").
+//! The rest pose is what the file's skin gives at its nodes' transforms; the jaw pivot is the jaw
+//! joint's rest-pose origin, and the jaw moves about rig-frame axes, not the joint's own axes.
+
+use std::path::Path;
+
+use nalgebra::{Matrix4, Vector2, Vector3, Vector4};
+
+use super::{Blendshape, Jaw, Part, Rig, RigData, RigError, Surface};
+
+fn world_transforms(doc: &gltf::Document) -> Vec<Option<Matrix4<f64>>> {
+    let mut out = vec![None; doc.nodes().len()];
+    fn visit(n: gltf::Node, parent: Matrix4<f64>, out: &mut [Option<Matrix4<f64>>]) {
+        let local = Matrix4::from_fn(|r, c| n.transform().matrix()[c][r] as f64);
+        let m = parent * local;
+        out[n.index()] = Some(m);
+        for ch in n.children() {
+            visit(ch, m, out);
+        }
+    }
+    let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
+        Some(s) => s.nodes().collect(),
+        None => doc.nodes().collect(),
+    };
+    for r in roots {
+        visit(r, Matrix4::identity(), &mut out);
+    }
+    out
+}
+
+pub fn load(path: &Path) -> Result<Rig, RigError> {
+    let err = |m: String| RigError::file(path, m);
+    let (doc, buffers, _images) =
+        gltf::import(path).map_err(|e| err(format!("not a readable glTF 2.0 file: {e}")))?;
+    let world = world_transforms(&doc);
+    let node = doc
+        .nodes()
+        .filter(|n| n.mesh().is_some())
+        .max_by_key(|n| {
+            n.mesh()
+                .and_then(|m| m.primitives().next())
+                .map(|p| p.morph_targets().len())
+                .unwrap_or(0)
+        })
+        .ok_or_else(|| err("holds no mesh".into()))?;
+    let mesh = node.mesh().expect("filtered on meshes");
+    let node_world = world[node.index()].unwrap_or_else(Matrix4::identity);
+    let skin = node.skin();
+    let jaw_joint = match &skin {
+        None => None,
+        Some(s) => {
+            let names: Vec<String> = s
+                .joints()
+                .map(|j| j.name().unwrap_or("").to_string())
+                .collect();
+            let exact = names.iter().position(|n| n.eq_ignore_ascii_case("jaw"));
+            let k = exact
+                .or_else(|| names.iter().position(|n| n.to_lowercase().contains("jaw")))
+                .ok_or_else(|| {
+                    err(format!(
+                        "the skin has no joint named 'jaw' (joints: {})",
+                        names.join(", ")
+                    ))
+                })?;
+            Some(k)
+        }
+    };
+    // Per-joint skinning matrices at rest: world(joint) * inverse bind matrix.
+    let joint_mats: Vec<Matrix4<f64>> = match &skin {
+        None => Vec::new(),
+        Some(s) => {
+            let reader = s.reader(|b| Some(&buffers[b.index()]));
+            let ibms: Vec<Matrix4<f64>> = match reader.read_inverse_bind_matrices() {
+                Some(it) => it
+                    .map(|m| Matrix4::from_fn(|r, c| m[c][r] as f64))
+                    .collect(),
+                None => vec![Matrix4::identity(); s.joints().len()],
+            };
+            if ibms.len() != s.joints().len() {
+                return Err(err(format!(
+                    "the skin has {} joints but {} inverse bind matrices",
+                    s.joints().len(),
+                    ibms.len()
+                )));
+            }
+            s.joints()
+                .zip(&ibms)
+                .map(|(j, ibm)| world[j.index()].unwrap_or_else(Matrix4::identity) * ibm)
+                .collect()
+        }
+    };
+
+    let mut positions = Vec::new();
+    let mut triangles = Vec::new();
+    let mut uvs: Option<Vec<Vector2<f64>>> = Some(Vec::new());
+    let mut jaw_weights = Vec::new();
+    let num_targets = mesh
+        .primitives()
+        .next()
+        .map(|p| p.morph_targets().len())
+        .unwrap_or(0);
+    let mut deltas: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); num_targets];
+    for (pi, prim) in mesh.primitives().enumerate() {
+        if prim.mode() != gltf::mesh::Mode::Triangles {
+            return Err(err(format!(
+                "mesh primitive {pi} is {:?}; only triangle lists are supported",
+                prim.mode()
+            )));
+        }
+        if prim.morph_targets().len() != num_targets {
+            return Err(err(format!(
+                "mesh primitive {pi} has {} morph targets, primitive 0 has {num_targets}",
+                prim.morph_targets().len()
+            )));
+        }
+        let reader = prim.reader(|b| Some(&buffers[b.index()]));
+        let p: Vec<Vector3<f64>> = reader
+            .read_positions()
+            .ok_or_else(|| err(format!("mesh primitive {pi} has no POSITION")))?
+            .map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64))
+            .collect();
+        let base = positions.len() as u32;
+        let count = p.len();
+        let idx: Vec<u32> = match reader.read_indices() {
+            Some(i) => i.into_u32().collect(),
+            None => (0..count as u32).collect(),
+        };
+        if !idx.len().is_multiple_of(3) {
+            return Err(err(format!(
+                "mesh primitive {pi} has {} indices, not a multiple of 3",
+                idx.len()
+            )));
+        }
+        if let Some(&bad) = idx.iter().find(|&&i| i as usize >= count) {
+            return Err(err(format!(
+                "mesh primitive {pi} index {bad} is past its {count} vertices"
+            )));
+        }
+        triangles.extend(
+            idx.chunks(3)
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
+        // Rest-pose matrix per vertex.
+        let mats: Vec<Matrix4<f64>> = match (&skin, reader.read_joints(0), reader.read_weights(0)) {
+            (Some(_), Some(j), Some(w)) => {
+                let j: Vec<[u16; 4]> = j.into_u16().collect();
+                let w: Vec<[f32; 4]> = w.into_f32().collect();
+                if j.len() != count || w.len() != count {
+                    return Err(err(format!(
+                        "mesh primitive {pi}: JOINTS_0/WEIGHTS_0 have {}/{} entries for {count} vertices",
+                        j.len(),
+                        w.len()
+                    )));
+                }
+                let mut mats = Vec::with_capacity(count);
+                for (v, (jv, wv)) in j.iter().zip(&w).enumerate() {
+                    let sum: f64 = wv.iter().map(|&x| x as f64).sum();
+                    if sum.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+                        return Err(err(format!(
+                            "mesh primitive {pi} vertex {v} has skin weights summing to {sum}"
+                        )));
+                    }
+                    let mut m = Matrix4::zeros();
+                    let mut jaw = 0.0;
+                    for (&ji, &wi) in jv.iter().zip(wv) {
+                        let ji = ji as usize;
+                        let wi = wi as f64 / sum;
+                        if wi == 0.0 {
+                            continue;
+                        }
+                        let jm = joint_mats.get(ji).ok_or_else(|| {
+                            err(format!(
+                                "mesh primitive {pi} vertex {v} uses joint {ji} of {}",
+                                joint_mats.len()
+                            ))
+                        })?;
+                        m += jm * wi;
+                        if Some(ji) == jaw_joint {
+                            jaw += wi;
+                        }
+                    }
+                    jaw_weights.push(jaw.clamp(0.0, 1.0));
+                    mats.push(m);
+                }
+                mats
+            }
+            (Some(_), _, _) => {
+                return Err(err(format!(
+                    "mesh primitive {pi} is skinned but has no JOINTS_0/WEIGHTS_0"
+                )));
+            }
+            (None, _, _) => {
+                jaw_weights.extend(std::iter::repeat_n(0.0, count));
+                vec![node_world; count]
+            }
+        };
+        positions.extend(p.iter().zip(&mats).map(|(v, m)| {
+            let h = m * Vector4::new(v.x, v.y, v.z, 1.0);
+            Vector3::new(h.x, h.y, h.z) / h.w
+        }));
+        uvs = match (uvs, reader.read_tex_coords(0)) {
+            (Some(mut u), Some(t)) => {
+                u.extend(
+                    t.into_f32()
+                        .map(|t| Vector2::new(t[0] as f64, 1.0 - t[1] as f64)),
+                );
+                Some(u)
+            }
+            _ => None,
+        };
+        for (k, (dp, _, _)) in reader.read_morph_targets().enumerate() {
+            let d: Vec<Vector3<f64>> = match dp {
+                Some(it) => it
+                    .map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64))
+                    .collect(),
+                None => vec![Vector3::zeros(); count],
+            };
+            if d.len() != count {
+                return Err(err(format!(
+                    "mesh primitive {pi} morph target {k} has {} positions for {count} vertices",
+                    d.len()
+                )));
+            }
+            deltas[k].extend(
+                d.iter()
+                    .zip(&mats)
+                    .map(|(d, m)| m.fixed_view::<3, 3>(0, 0) * d),
+            );
+        }
+    }
+    let names = target_names(&mesh, num_targets).map_err(err)?;
+    let blendshapes = names
+        .iter()
+        .zip(&deltas)
+        .map(|(n, d)| Blendshape::from_dense(n, d, 0.0))
+        .collect();
+    let jaw = match (jaw_joint, &skin) {
+        (Some(k), Some(s)) => {
+            let joint = s.joints().nth(k).expect("index from the joint list");
+            let m = world[joint.index()].unwrap_or_else(Matrix4::identity);
+            Some(Jaw {
+                pivot: Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                weights: jaw_weights,
+            })
+        }
+        _ => {
+            tracing::warn!("{}: no skin, the rig has no jaw", path.display());
+            None
+        }
+    };
+    let name = mesh
+        .name()
+        .map(str::to_string)
+        .or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .unwrap_or_else(|| "gltf".into());
+    let ntris = triangles.len();
+    Rig::new(RigData {
+        name,
+        neutral: positions,
+        triangles,
+        uvs,
+        albedo: None,
+        blendshapes,
+        jaw,
+        parts: vec![Part {
+            name: "face".into(),
+            surface: Surface::Skin,
+            triangles: 0..ntris,
+        }],
+        jaw_presets: Vec::new(),
+    })
+    .map_err(|e| err(e.to_string()))
+}
+
+/// `mesh.extras.targetNames` (the common exporter convention), else "target_k".
+fn target_names(mesh: &gltf::Mesh, n: usize) -> Result<Vec<String>, String> {
+    let from_extras = mesh.extras().as_ref().and_then(|raw| {
+        serde_json::from_str::<serde_json::Value>(raw.get())
+            .ok()?
+            .get("targetNames")?
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|v| v.as_str().unwrap_or("").to_string())
+                    .collect::<Vec<_>>()
+            })
+    });
+    match from_extras {
+        Some(names) if names.len() != n => Err(format!(
+            "extras.targetNames has {} names for {n} morph targets",
+            names.len()
+        )),
+        Some(names) => Ok(names),
+        None => Ok((0..n).map(|k| format!("target_{k}")).collect()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use base64::Engine;
+
+    /// A quad whose lower two vertices follow the "jaw" joint, with one morph target.
+    fn tiny_gltf(target_names: &str, jaw_name: &str) -> String {
+        let mut bin = Vec::new();
+        let f32s =
+            |v: &[f32], bin: &mut Vec<u8>| v.iter().for_each(|x| bin.extend(x.to_le_bytes()));
+        // 0: positions (4 x vec3) = 48 bytes
+        f32s(
+            &[0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0, 0.1, 0.0],
+            &mut bin,
+        );
+        // 48: morph target deltas = 48 bytes
+        f32s(
+            &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.02, 0.0],
+            &mut bin,
+        );
+        // 96: texcoords (4 x vec2) = 32 bytes
+        f32s(&[0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0], &mut bin);
+        // 128: joints (4 x u16 x 4) = 32 bytes
+        for j in [[1u16, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]] {
+            j.iter().for_each(|x| bin.extend(x.to_le_bytes()));
+        }
+        // 160: weights (4 x vec4) = 64 bytes
+        f32s(
+            &[
+                1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.75, 0.25, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+            ],
+            &mut bin,
+        );
+        // 224: inverse bind matrices (2 x mat4) = 128 bytes; joints at (0,0,0) and (0,-0.02,-0.05).
+        let ident = [
+            1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.,
+        ];
+        let mut jaw_ibm = ident;
+        jaw_ibm[13] = 0.02;
+        jaw_ibm[14] = 0.05;
+        f32s(&ident, &mut bin);
+        f32s(&jaw_ibm, &mut bin);
+        // 352: indices (6 x u16) = 12 bytes
+        for i in [0u16, 1, 2, 0, 2, 3] {
+            bin.extend(i.to_le_bytes());
+        }
+        let uri = format!(
+            "data:application/octet-stream;base64,{}",
+            base64::engine::general_purpose::STANDARD.encode(&bin)
+        );
+        format!(
+            r#"{{
+  "asset": {{"version": "2.0"}},
+  "scene": 0,
+  "scenes": [{{"nodes": [0, 1]}}],
+  "nodes": [
+    {{"name": "root", "children": [2]}},
+    {{"name": "face", "mesh": 0, "skin": 0}},
+    {{"name": "{jaw_name}", "translation": [0.0, -0.02, -0.05]}}
+  ],
+  "meshes": [{{
+    "name": "tinyface",
+    "extras": {{"targetNames": {target_names}}},
+    "primitives": [{{
+      "attributes": {{"POSITION": 0, "TEXCOORD_0": 2, "JOINTS_0": 3, "WEIGHTS_0": 4}},
+      "indices": 6,
+      "targets": [{{"POSITION": 1}}]
+    }}]
+  }}],
+  "skins": [{{"joints": [0, 2], "inverseBindMatrices": 5}}],
+  "buffers": [{{"byteLength": {len}, "uri": "{uri}"}}],
+  "bufferViews": [
+    {{"buffer": 0, "byteOffset": 0, "byteLength": 48}},
+    {{"buffer": 0, "byteOffset": 48, "byteLength": 48}},
+    {{"buffer": 0, "byteOffset": 96, "byteLength": 32}},
+    {{"buffer": 0, "byteOffset": 128, "byteLength": 32}},
+    {{"buffer": 0, "byteOffset": 160, "byteLength": 64}},
+    {{"buffer": 0, "byteOffset": 224, "byteLength": 128}},
+    {{"buffer": 0, "byteOffset": 352, "byteLength": 12}}
+  ],
+  "accessors": [
+    {{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0,0,0], "max": [0.1,0.1,0]}},
+    {{"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0,0,0], "max": [0,0.02,0]}},
+    {{"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"}},
+    {{"bufferView": 3, "componentType": 5123, "count": 4, "type": "VEC4"}},
+    {{"bufferView": 4, "componentType": 5126, "count": 4, "type": "VEC4"}},
+    {{"bufferView": 5, "componentType": 5126, "count": 2, "type": "MAT4"}},
+    {{"bufferView": 6, "componentType": 5123, "count": 6, "type": "SCALAR"}}
+  ]
+}}"#,
+            len = bin.len()
+        )
+    }
+
+    fn write(text: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("tiny.gltf");
+        std::fs::write(&p, text).unwrap();
+        (d, p)
+    }
+
+    #[test]
+    fn loads_morph_targets_skin_and_jaw() {
+        let (_d, p) = write(&tiny_gltf(r#"["mouthSmile"]"#, "Jaw"));
+        let rig = Rig::load(p.to_str().unwrap()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(rig.name(), "tinyface");
+        assert_eq!(rig.num_vertices(), 4);
+        assert_eq!(rig.triangles(), &[[0, 1, 2], [0, 2, 3]]);
+        assert_eq!(rig.blendshape_names(), &["mouthSmile".to_string()]);
+        let b = &rig.blendshapes()[0];
+        assert_eq!(b.indices, vec![2, 3]);
+        assert!((b.deltas[1] - Vector3::new(0.0, 0.02, 0.0)).norm() < 1e-7);
+        let w = &rig.jaw().weights;
+        assert_eq!(w, &vec![1.0, 1.0, 0.25, 0.0]);
+        assert!((rig.jaw().pivot - Vector3::new(0.0, -0.02, -0.05)).norm() < 1e-7);
+        // Rest pose = bind pose: positions unchanged; UV v flipped to OBJ's v-up.
+        assert!((rig.neutral()[2] - Vector3::new(0.1, 0.1, 0.0)).norm() < 1e-7);
+        assert!((rig.uvs().unwrap()[0] - Vector2::new(0.0, 0.0)).norm() < 1e-7);
+    }
+
+    #[test]
+    fn bad_files_are_explained() {
+        let (_d, p) = write(&tiny_gltf(r#"["a", "b"]"#, "Jaw"));
+        let e = Rig::load(p.to_str().unwrap()).unwrap_err().to_string();
+        assert!(
+            e.contains("tiny.gltf") && e.contains("targetNames has 2 names for 1"),
+            "{e}"
+        );
+        let (_d, p) = write(&tiny_gltf(r#"["a"]"#, "neck"));
+        let e = Rig::load(p.to_str().unwrap()).unwrap_err().to_string();
+        assert!(
+            e.contains("no joint named 'jaw'") && e.contains("neck"),
+            "{e}"
+        );
+        let (_d, p) = write("{ not json");
+        let e = Rig::load(p.to_str().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("not a readable glTF"), "{e}");
+    }
+}
