@@ -1,5 +1,7 @@
 //! `facesolve rig ...`: inspect a rig and draw its shapes for the documentation.
 
+use std::fmt::Write as _;
+use std::io::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -42,23 +44,37 @@ fn load(spec: &str, subdivisions: u32) -> anyhow::Result<Rig> {
     Ok(rig)
 }
 
+/// Appends a line to the command's output (written at the end, so `| head` does not panic).
+macro_rules! outln {
+    ($out:expr, $($arg:tt)*) => {
+        writeln!($out, $($arg)*).expect("writing to a String")
+    };
+}
+
 pub fn run(cmd: RigCommand) -> anyhow::Result<()> {
+    let mut text = String::new();
     match cmd {
         RigCommand::Info { rig, subdivide } => {
             let r = load(&rig, subdivide)?;
             let (lo, hi) = r.bounds();
-            println!("rig: {}", r.name());
-            println!("vertices: {}", r.num_vertices());
-            println!("triangles: {}", r.triangles().len());
-            println!(
+            outln!(text, "rig: {}", r.name());
+            outln!(text, "vertices: {}", r.num_vertices());
+            outln!(text, "triangles: {}", r.triangles().len());
+            outln!(
+                text,
                 "size (m): {:.4} x {:.4} x {:.4}",
                 hi.x - lo.x,
                 hi.y - lo.y,
                 hi.z - lo.z
             );
-            println!("uvs: {}", if r.uvs().is_some() { "yes" } else { "no" });
+            outln!(
+                text,
+                "uvs: {}",
+                if r.uvs().is_some() { "yes" } else { "no" }
+            );
             for p in r.parts() {
-                println!(
+                outln!(
+                    text,
                     "part {}: {:?}, {} triangles",
                     p.name,
                     p.surface,
@@ -67,28 +83,41 @@ pub fn run(cmd: RigCommand) -> anyhow::Result<()> {
             }
             let jaw = r.jaw();
             let skinned = jaw.weights.iter().filter(|&&w| w > 0.0).count();
-            println!(
+            outln!(
+                text,
                 "jaw pivot (m): [{:.4}, {:.4}, {:.4}], {} vertices skinned",
-                jaw.pivot.x, jaw.pivot.y, jaw.pivot.z, skinned
+                jaw.pivot.x,
+                jaw.pivot.y,
+                jaw.pivot.z,
+                skinned
             );
             for j in r.jaw_presets() {
                 let rot = j.jaw.rotation;
                 let t = j.jaw.translation;
-                println!(
+                outln!(
+                    text,
                     "jaw preset {}: rotation [{:.3}, {:.3}, {:.3}] rad, translation [{:.4}, {:.4}, {:.4}] m",
-                    j.name, rot.x, rot.y, rot.z, t.x, t.y, t.z
+                    j.name,
+                    rot.x,
+                    rot.y,
+                    rot.z,
+                    t.x,
+                    t.y,
+                    t.z
                 );
             }
-            println!("blendshapes: {}", r.blendshapes().len());
+            outln!(text, "blendshapes: {}", r.blendshapes().len());
             for b in r.blendshapes() {
-                println!(
+                outln!(
+                    text,
                     "  {:<16} {:>5} vertices, max {:.2} mm",
                     b.name,
                     b.indices.len(),
                     1000.0 * b.max_displacement()
                 );
             }
-            println!(
+            outln!(
+                text,
                 "parameters ({}): {}",
                 r.num_params(),
                 r.param_names().join(" ")
@@ -99,9 +128,17 @@ pub fn run(cmd: RigCommand) -> anyhow::Result<()> {
             let files = facesolve::rig::pictures::write_pictures(&r, &out)
                 .with_context(|| format!("writing pictures to {}", out.display()))?;
             for (f, max) in files {
-                println!("{}  (max displacement {:.2} mm)", f.display(), 1000.0 * max);
+                outln!(
+                    text,
+                    "{}  (max displacement {:.2} mm)",
+                    f.display(),
+                    1000.0 * max
+                );
             }
         }
     }
-    Ok(())
+    match std::io::stdout().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => r.context("writing to stdout"),
+    }
 }

@@ -26,10 +26,10 @@ pub enum AssetError {
         found: String,
         expected: &'static str,
     },
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {error}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("no cache directory: set FACESOLVE_CACHE or HOME")]
     NoCache,
@@ -80,9 +80,9 @@ pub fn read_verified_in(dir: &Path, asset: &Asset) -> Result<(PathBuf, Vec<u8>),
             package: asset.package,
         });
     }
-    let bytes = std::fs::read(&path).map_err(|source| AssetError::Io {
+    let bytes = std::fs::read(&path).map_err(|error| AssetError::Io {
         path: path.clone(),
-        source,
+        error,
     })?;
     let found: String = Sha256::digest(&bytes)
         .iter()

@@ -89,9 +89,9 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
         path.to_path_buf()
     };
     let dir = toml_path.parent().unwrap_or(Path::new(".")).to_path_buf();
-    let text = std::fs::read_to_string(&toml_path).map_err(|source| RigError::Io {
+    let text = std::fs::read_to_string(&toml_path).map_err(|error| RigError::Io {
         path: toml_path.clone(),
-        source,
+        error,
     })?;
     let spec: RigToml =
         toml::from_str(&text).map_err(|e| RigError::file(&toml_path, e.to_string()))?;
@@ -251,9 +251,9 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
 }
 
 fn read_weights(path: &Path) -> Result<Vec<f64>, RigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| RigError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     text.split_whitespace()
         .enumerate()

@@ -30,10 +30,10 @@ pub use rotation::EulerXyz;
 pub enum RigError {
     #[error("{path}: {message}")]
     File { path: PathBuf, message: String },
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {error}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("invalid rig '{rig}': {message}")]
     Invalid { rig: String, message: String },
@@ -344,6 +344,13 @@ impl Rig {
             return Self::demo(&DemoOptions::default());
         }
         let path = Path::new(spec);
+        if !path.exists() {
+            return Err(RigError::file(
+                path,
+                "not found; a rig is 'demo', a directory holding rig.toml, a rig.toml file, or a \
+                 .glb/.gltf file",
+            ));
+        }
         match path.extension().and_then(|e| e.to_str()) {
             Some(e) if e.eq_ignore_ascii_case("glb") || e.eq_ignore_ascii_case("gltf") => {
                 gltf_loader::load(path)

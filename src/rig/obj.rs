@@ -21,9 +21,9 @@ pub struct ObjMesh {
 }
 
 pub fn read(path: &Path) -> Result<ObjMesh, RigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| RigError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     parse(&text).map_err(|m| RigError::file(path, m))
 }

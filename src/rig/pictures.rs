@@ -83,9 +83,9 @@ impl View {
     }
 }
 
-fn skin_edges(rig: &Rig) -> Vec<(u32, u32)> {
+fn edges_of(rig: &Rig, keep: impl Fn(Surface) -> bool) -> Vec<(u32, u32)> {
     let mut e = std::collections::BTreeSet::new();
-    for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
+    for part in rig.parts().iter().filter(|p| keep(p.surface)) {
         for t in &rig.triangles()[part.triangles.clone()] {
             for k in 0..3 {
                 let (a, b) = (t[k], t[(k + 1) % 3]);
@@ -170,20 +170,20 @@ fn picture(rig: &Rig, posed: &[Vector3<f64>], colour: &[f64], edges: &[(u32, u32
 /// Writes `<name>.png` for every blendshape (at weight 1) and jaw preset (at 1), and
 /// `jaw_weights.png`; returns the files with each shape's largest displacement in metres.
 pub fn write_pictures(rig: &Rig, out: &Path) -> Result<Vec<(PathBuf, f64)>, RigError> {
-    std::fs::create_dir_all(out).map_err(|source| RigError::Io {
+    std::fs::create_dir_all(out).map_err(|error| RigError::Io {
         path: out.to_path_buf(),
-        source,
+        error,
     })?;
-    let edges = skin_edges(rig);
+    let edges = edges_of(rig, |s| s == Surface::Skin);
     let mut settings: Vec<String> = rig.blendshape_names().to_vec();
     settings.extend(rig.jaw_presets().iter().map(|j| j.name.clone()));
     let bar = crate::progress::bar(settings.len() as u64 + 1, "pictures");
     let mut written = Vec::new();
     let save = |img: RgbImage, name: &str| -> Result<PathBuf, RigError> {
         let path = out.join(format!("{name}.png"));
-        let file = std::fs::File::create(&path).map_err(|source| RigError::Io {
+        let file = std::fs::File::create(&path).map_err(|error| RigError::Io {
             path: path.clone(),
-            source,
+            error,
         })?;
         let encoder = PngEncoder::new_with_quality(
             std::io::BufWriter::new(file),
@@ -218,6 +218,31 @@ pub fn write_pictures(rig: &Rig, out: &Path) -> Result<Vec<(PathBuf, f64)>, RigE
         let img = picture(rig, &posed, &colour, &edges);
         written.push((save(img, &name)?, max));
         bar.inc(1);
+    }
+    // The mouth interior and teeth (coloured) inside the skin (dark) with the jaw open.
+    if rig.parts().iter().any(|p| p.surface != Surface::Skin)
+        && rig.jaw_presets().iter().any(|j| j.name == "jaw_open")
+    {
+        let params = rig.apply_settings(
+            &RigParams::neutral(rig.blendshapes().len()),
+            &[("jaw_open", 1.0)],
+        )?;
+        let posed = rig.evaluate_rig_frame(&params)?;
+        let mut colour = vec![0.0; rig.num_vertices()];
+        for part in rig.parts().iter().filter(|p| p.surface != Surface::Skin) {
+            let c = if part.surface == Surface::Teeth {
+                1.0
+            } else {
+                0.6
+            };
+            for t in &rig.triangles()[part.triangles.clone()] {
+                for &v in t {
+                    colour[v as usize] = c;
+                }
+            }
+        }
+        let img = picture(rig, &posed, &colour, &edges_of(rig, |_| true));
+        written.push((save(img, "mouth_interior")?, 0.0));
     }
     bar.finish_and_clear();
     Ok(written)
