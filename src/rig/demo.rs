@@ -322,7 +322,7 @@ mod tests {
             subdivisions: 1,
             ..Default::default()
         })
-        .unwrap();
+        .unwrap_or_else(|e| panic!("{e}"));
         let base = demo();
         assert_eq!(rig.triangles().len(), 4 * base.triangles().len());
         assert_eq!(rig.blendshapes().len(), base.blendshapes().len());

@@ -31,21 +31,145 @@ fn world_transforms(doc: &gltf::Document) -> Vec<Option<Matrix4<f64>>> {
     out
 }
 
+/// One mesh node's triangles at the rest pose.
+struct NodeMesh {
+    name: String,
+    positions: Vec<Vector3<f64>>,
+    triangles: Vec<[u32; 3]>,
+    uvs: Option<Vec<Vector2<f64>>>,
+    jaw_weights: Vec<f64>,
+    targets: Vec<(String, Vec<Vector3<f64>>)>,
+    /// The jaw joint's rest-pose origin, when the node's skin has a jaw joint.
+    pivot: Option<Vector3<f64>>,
+}
+
+fn surface_for(name: &str) -> Surface {
+    let n = name.to_lowercase();
+    if n.contains("teeth") || n.contains("tooth") {
+        Surface::Teeth
+    } else if n.contains("mouth") || n.contains("tongue") {
+        Surface::MouthInterior
+    } else {
+        Surface::Other
+    }
+}
+
+/// Loads every mesh node of the default scene. The node with the most morph targets is the face
+/// (it comes first, and if it is skinned its skin must have a jaw joint); the others (teeth,
+/// tongue, eyes) follow: their morph targets join the face's shapes by name, and their skin
+/// weights on a jaw joint make them follow the jaw (otherwise they follow the head).
 pub fn load(path: &Path) -> Result<Rig, RigError> {
     let err = |m: String| RigError::file(path, m);
     let (doc, buffers, _images) =
         gltf::import(path).map_err(|e| err(format!("not a readable glTF 2.0 file: {e}")))?;
     let world = world_transforms(&doc);
-    let node = doc
+    let mut nodes: Vec<gltf::Node> = doc
         .nodes()
-        .filter(|n| n.mesh().is_some())
-        .max_by_key(|n| {
-            n.mesh()
-                .and_then(|m| m.primitives().next())
-                .map(|p| p.morph_targets().len())
-                .unwrap_or(0)
-        })
-        .ok_or_else(|| err("holds no mesh".into()))?;
+        .filter(|n| n.mesh().is_some() && world[n.index()].is_some())
+        .collect();
+    if nodes.is_empty() {
+        return Err(err("holds no mesh in its scene".into()));
+    }
+    let targets = |n: &gltf::Node| {
+        n.mesh()
+            .and_then(|m| m.primitives().next())
+            .map(|p| p.morph_targets().len())
+            .unwrap_or(0)
+    };
+    let main = (0..nodes.len())
+        .max_by_key(|&k| (targets(&nodes[k]), usize::MAX - k))
+        .expect("non-empty");
+    let face = nodes.remove(main);
+    nodes.insert(0, face);
+    let meshes = nodes
+        .iter()
+        .enumerate()
+        .map(|(k, n)| read_node(n, &world, &buffers, k == 0, &err))
+        .collect::<Result<Vec<_>, _>>()?;
+
+    let mut names: Vec<String> = meshes[0].targets.iter().map(|t| t.0.clone()).collect();
+    for m in &meshes[1..] {
+        for (t, _) in &m.targets {
+            if !names.contains(t) {
+                names.push(t.clone());
+            }
+        }
+    }
+    let total: usize = meshes.iter().map(|m| m.positions.len()).sum();
+    let mut dense = vec![vec![Vector3::zeros(); total]; names.len()];
+    let mut positions = Vec::with_capacity(total);
+    let mut triangles = Vec::new();
+    let mut uvs = Some(Vec::with_capacity(total));
+    let mut jaw_weights = Vec::with_capacity(total);
+    let mut parts = Vec::new();
+    let pivot = meshes.iter().find_map(|m| m.pivot);
+    for (k, m) in meshes.into_iter().enumerate() {
+        let base = positions.len();
+        for (t, d) in &m.targets {
+            let s = names.iter().position(|n| n == t).expect("collected above");
+            dense[s][base..base + d.len()].copy_from_slice(d);
+        }
+        let start = triangles.len();
+        triangles.extend(m.triangles.iter().map(|t| t.map(|v| v + base as u32)));
+        parts.push(Part {
+            surface: if k == 0 {
+                Surface::Skin
+            } else {
+                surface_for(&m.name)
+            },
+            name: m.name,
+            triangles: start..triangles.len(),
+        });
+        positions.extend(m.positions);
+        jaw_weights.extend(m.jaw_weights);
+        uvs = match (uvs, m.uvs) {
+            (Some(mut a), Some(b)) => {
+                a.extend(b);
+                Some(a)
+            }
+            _ => None,
+        };
+    }
+    let blendshapes = names
+        .iter()
+        .zip(&dense)
+        .map(|(n, d)| Blendshape::from_dense(n, d, 0.0))
+        .collect();
+    let jaw = match pivot {
+        Some(pivot) => Some(Jaw {
+            pivot,
+            weights: jaw_weights,
+        }),
+        None => {
+            tracing::warn!(
+                "{}: no skin with a jaw joint, the rig has no jaw",
+                path.display()
+            );
+            None
+        }
+    };
+    let name = parts[0].name.clone();
+    Rig::new(RigData {
+        name,
+        neutral: positions,
+        triangles,
+        uvs,
+        albedo: None,
+        blendshapes,
+        jaw,
+        parts,
+        jaw_presets: Vec::new(),
+    })
+    .map_err(|e| err(e.to_string()))
+}
+
+fn read_node(
+    node: &gltf::Node,
+    world: &[Option<Matrix4<f64>>],
+    buffers: &[gltf::buffer::Data],
+    is_face: bool,
+    err: &dyn Fn(String) -> RigError,
+) -> Result<NodeMesh, RigError> {
     let mesh = node.mesh().expect("filtered on meshes");
     let node_world = world[node.index()].unwrap_or_else(Matrix4::identity);
     let skin = node.skin();
@@ -57,15 +181,14 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
                 .map(|j| j.name().unwrap_or("").to_string())
                 .collect();
             let exact = names.iter().position(|n| n.eq_ignore_ascii_case("jaw"));
-            let k = exact
-                .or_else(|| names.iter().position(|n| n.to_lowercase().contains("jaw")))
-                .ok_or_else(|| {
-                    err(format!(
-                        "the skin has no joint named 'jaw' (joints: {})",
-                        names.join(", ")
-                    ))
-                })?;
-            Some(k)
+            let k = exact.or_else(|| names.iter().position(|n| n.to_lowercase().contains("jaw")));
+            if k.is_none() && is_face {
+                return Err(err(format!(
+                    "the skin has no joint named 'jaw' (joints: {})",
+                    names.join(", ")
+                )));
+            }
+            k
         }
     };
     // Per-joint skinning matrices at rest: world(joint) * inverse bind matrix.
@@ -232,47 +355,27 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
         }
     }
     let names = target_names(&mesh, num_targets).map_err(err)?;
-    let blendshapes = names
-        .iter()
-        .zip(&deltas)
-        .map(|(n, d)| Blendshape::from_dense(n, d, 0.0))
-        .collect();
-    let jaw = match (jaw_joint, &skin) {
+    let pivot = match (jaw_joint, &skin) {
         (Some(k), Some(s)) => {
             let joint = s.joints().nth(k).expect("index from the joint list");
             let m = world[joint.index()].unwrap_or_else(Matrix4::identity);
-            Some(Jaw {
-                pivot: Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-                weights: jaw_weights,
-            })
+            Some(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]))
         }
-        _ => {
-            tracing::warn!("{}: no skin, the rig has no jaw", path.display());
-            None
-        }
+        _ => None,
     };
-    let name = mesh
-        .name()
-        .map(str::to_string)
-        .or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()))
-        .unwrap_or_else(|| "gltf".into());
-    let ntris = triangles.len();
-    Rig::new(RigData {
-        name,
-        neutral: positions,
+    Ok(NodeMesh {
+        name: mesh
+            .name()
+            .or(node.name())
+            .map(str::to_string)
+            .unwrap_or_else(|| format!("mesh_{}", mesh.index())),
+        positions,
         triangles,
         uvs,
-        albedo: None,
-        blendshapes,
-        jaw,
-        parts: vec![Part {
-            name: "face".into(),
-            surface: Surface::Skin,
-            triangles: 0..ntris,
-        }],
-        jaw_presets: Vec::new(),
+        jaw_weights,
+        targets: names.into_iter().zip(deltas).collect(),
+        pivot,
     })
-    .map_err(|e| err(e.to_string()))
 }
 
 /// `mesh.extras.targetNames` (the common exporter convention), else "target_k".
@@ -305,6 +408,17 @@ mod tests {
 
     /// A quad whose lower two vertices follow the "jaw" joint, with one morph target.
     fn tiny_gltf(target_names: &str, jaw_name: &str) -> String {
+        tiny(target_names, jaw_name, false, false).0
+    }
+
+    /// The glTF JSON and its binary buffer; `external_buffer` leaves the buffer without a URI (a GLB chunk) instead of a data URI, `teeth` adds a
+    /// second skinned mesh with its own morph target.
+    fn tiny(
+        target_names: &str,
+        jaw_name: &str,
+        external_buffer: bool,
+        teeth: bool,
+    ) -> (String, Vec<u8>) {
         let mut bin = Vec::new();
         let f32s =
             |v: &[f32], bin: &mut Vec<u8>| v.iter().for_each(|x| bin.extend(x.to_le_bytes()));
@@ -344,19 +458,34 @@ mod tests {
         for i in [0u16, 1, 2, 0, 2, 3] {
             bin.extend(i.to_le_bytes());
         }
-        let uri = format!(
-            "data:application/octet-stream;base64,{}",
-            base64::engine::general_purpose::STANDARD.encode(&bin)
-        );
-        format!(
+        let uri = if external_buffer {
+            String::new()
+        } else {
+            format!(
+                r#", "uri": "data:application/octet-stream;base64,{}""#,
+                base64::engine::general_purpose::STANDARD.encode(&bin)
+            )
+        };
+        let (teeth_node, teeth_mesh, scene) = if teeth {
+            (
+                r#", {"name": "teeth_node", "mesh": 1, "skin": 0}"#,
+                r#", {"name": "lower_teeth", "extras": {"targetNames": ["teethShape"]},
+                  "primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 2, "JOINTS_0": 3,
+                  "WEIGHTS_0": 4}, "indices": 6, "targets": [{"POSITION": 1}]}]}"#,
+                "[0, 1, 3]",
+            )
+        } else {
+            ("", "", "[0, 1]")
+        };
+        let json = format!(
             r#"{{
   "asset": {{"version": "2.0"}},
   "scene": 0,
-  "scenes": [{{"nodes": [0, 1]}}],
+  "scenes": [{{"nodes": {scene}}}],
   "nodes": [
     {{"name": "root", "children": [2]}},
     {{"name": "face", "mesh": 0, "skin": 0}},
-    {{"name": "{jaw_name}", "translation": [0.0, -0.02, -0.05]}}
+    {{"name": "{jaw_name}", "translation": [0.0, -0.02, -0.05]}}{teeth_node}
   ],
   "meshes": [{{
     "name": "tinyface",
@@ -366,9 +495,9 @@ mod tests {
       "indices": 6,
       "targets": [{{"POSITION": 1}}]
     }}]
-  }}],
+  }}{teeth_mesh}],
   "skins": [{{"joints": [0, 2], "inverseBindMatrices": 5}}],
-  "buffers": [{{"byteLength": {len}, "uri": "{uri}"}}],
+  "buffers": [{{"byteLength": {len}{uri}}}],
   "bufferViews": [
     {{"buffer": 0, "byteOffset": 0, "byteLength": 48}},
     {{"buffer": 0, "byteOffset": 48, "byteLength": 48}},
@@ -389,7 +518,57 @@ mod tests {
   ]
 }}"#,
             len = bin.len()
-        )
+        );
+        (json, bin)
+    }
+
+    /// A binary glTF: 12-byte header, then a JSON chunk and a BIN chunk, each padded to 4 bytes.
+    fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
+        let mut j = json.as_bytes().to_vec();
+        while !j.len().is_multiple_of(4) {
+            j.push(b' ');
+        }
+        let mut b = bin.to_vec();
+        while !b.len().is_multiple_of(4) {
+            b.push(0);
+        }
+        let total = 12 + 8 + j.len() + 8 + b.len();
+        let mut out = Vec::with_capacity(total);
+        out.extend(b"glTF");
+        out.extend(2u32.to_le_bytes());
+        out.extend((total as u32).to_le_bytes());
+        out.extend((j.len() as u32).to_le_bytes());
+        out.extend(b"JSON");
+        out.extend(j);
+        out.extend((b.len() as u32).to_le_bytes());
+        out.extend(b"BIN\0");
+        out.extend(b);
+        out
+    }
+
+    #[test]
+    fn loads_a_glb_with_a_second_mesh_following_the_jaw() {
+        let (json, bin) = tiny(r#"["mouthSmile"]"#, "jaw_joint", true, true);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("tiny.glb");
+        std::fs::write(&p, glb(&json, &bin)).unwrap();
+        let rig = Rig::load(p.to_str().unwrap()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(rig.num_vertices(), 8);
+        assert_eq!(rig.triangles().len(), 4);
+        assert_eq!(rig.triangles()[2], [4, 5, 6]);
+        assert_eq!(rig.blendshape_names(), &["mouthSmile", "teethShape"]);
+        assert_eq!(rig.blendshapes()[0].indices, vec![2, 3]);
+        assert_eq!(rig.blendshapes()[1].indices, vec![6, 7]);
+        assert_eq!(&rig.jaw().weights[4..], &[1.0, 1.0, 0.25, 0.0]);
+        let surfaces: Vec<_> = rig
+            .parts()
+            .iter()
+            .map(|p| (p.name.as_str(), p.surface))
+            .collect();
+        assert_eq!(
+            surfaces,
+            vec![("tinyface", Surface::Skin), ("lower_teeth", Surface::Teeth)]
+        );
     }
 
     fn write(text: &str) -> (tempfile::TempDir, std::path::PathBuf) {
