@@ -130,22 +130,33 @@ impl<'a> FaceGeometry<'a> {
         self.p.iter().map(f).collect()
     }
 
-    /// Jaw skinning weights: 1 below the lip parting line, 0 above it, sharp between the lips
-    /// and widening towards the ears, where the line rises to the jaw joint.
+    /// Jaw skinning weights: 1 below the lips' parting line, 0 above it. The transition is 3 mm
+    /// wide between the lips, widens to 15 mm at the mouth corners (which get 0.5, so the
+    /// corners stretch instead of folding) and to 30 mm towards the ears, where the line rises to
+    /// the jaw joint.
     pub fn jaw_weights(&self) -> Vec<f64> {
-        let xc = self.p[LIP_UPPER_INNER[10]].x;
-        let (yc, _) = self.lip_line(xc);
+        let xi = self.p[LIP_UPPER_INNER[10]].x;
+        let xo = self.p[MOUTH_CORNER_L].x;
+        let (yi, _) = self.lip_line(xi);
+        let yo = self.p[MOUTH_CORNER_L].y;
         let ear_x = 7.3 * CM;
         let ear_y = -1.5 * CM;
         self.p
             .iter()
             .map(|q| {
                 let ax = q.x.abs();
-                let (line, band) = if ax <= xc {
-                    (self.lip_line(q.x).0, 0.3 * CM)
+                let line = if ax <= xi {
+                    self.lip_line(q.x).0
+                } else if ax <= xo {
+                    yi + (yo - yi) * (ax - xi) / (xo - xi)
                 } else {
-                    let t = ((ax - xc) / (ear_x - xc)).max(0.0);
-                    (yc + t * (ear_y - yc), 0.3 * CM + t * 2.7 * CM)
+                    let t = ((ax - xo) / (ear_x - xo)).min(1.0);
+                    yo + (ear_y - yo) * t.powf(1.5)
+                };
+                let band = if ax <= xo {
+                    0.3 * CM + 1.2 * CM * smoothstep(0.4 * xi, xo, ax)
+                } else {
+                    1.5 * CM + 1.5 * CM * ((ax - xo) / (ear_x - xo)).min(1.0)
                 };
                 smoothstep(0.0, 1.0, (line - q.y) / band + 0.5)
             })
@@ -296,7 +307,7 @@ impl<'a> FaceGeometry<'a> {
         })
     }
 
-    /// The upper lid closes onto the lower lid (which rises a quarter of the way).
+    /// The upper lid closes onto the lower lid (which rises a quarter of the way in the middle).
     pub fn blink(&self, side: f64) -> Vec<Vector3<f64>> {
         let (up, lo): (&[usize], &[usize]) = if side > 0.0 {
             (&EYE_L_UPPER, &EYE_L_LOWER)
@@ -312,7 +323,10 @@ impl<'a> FaceGeometry<'a> {
             }
             let u = at_x(&up, q.x);
             let l = at_x(&lo, q.x);
-            let meet = l + (u - l) * 0.25;
+            // The lids meet a quarter of the way up in the middle, half way at the corners, so
+            // the lid line stays between the corners and nothing folds there.
+            let middle = (std::f64::consts::PI * ((q.x - x0) / (x1 - x0)).clamp(0.0, 1.0)).sin();
+            let meet = l + (u - l) * (0.5 - 0.25 * middle);
             if q.y >= u.y - 1e-9 {
                 (meet - u) * falloff(q.y - u.y, 0.9 * CM)
             } else if q.y <= l.y + 1e-9 {

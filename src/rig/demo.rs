@@ -223,8 +223,15 @@ mod tests {
             assert!(rig.jaw_presets().iter().any(|j| j.name == name));
         }
         let w = &rig.jaw().weights;
-        assert!(LIP_LOWER_INNER[1..10].iter().all(|&i| w[i] > 0.99));
-        assert!(LIP_UPPER_INNER[1..10].iter().all(|&i| w[i] < 0.01));
+        assert!(LIP_LOWER_INNER[3..8].iter().all(|&i| w[i] > 0.99));
+        assert!(LIP_UPPER_INNER[3..8].iter().all(|&i| w[i] < 0.01));
+        for corner in [MOUTH_CORNER_L, MOUTH_CORNER_R, 78, 308] {
+            assert!(
+                (0.35..0.65).contains(&w[corner]),
+                "corner {corner}: {}",
+                w[corner]
+            );
+        }
         assert!(w[CHIN] > 0.99 && w[SUBNASALE] < 0.01 && w[10] == 0.0);
         let surfaces: Vec<_> = rig.parts().iter().map(|p| p.surface).collect();
         assert_eq!(
@@ -281,7 +288,7 @@ mod tests {
             .expect("upper lid moves");
         let closed = rig.neutral()[386] + blink.deltas[k];
         let lower = rig.neutral()[374];
-        assert!((closed.y - lower.y).abs() < 0.25 * (rig.neutral()[386].y - lower.y) + 1e-9);
+        assert!((closed.y - lower.y).abs() < 0.26 * (rig.neutral()[386].y - lower.y));
     }
 
     #[test]
@@ -314,6 +321,44 @@ mod tests {
             let rel = (num / den).sqrt();
             assert!(rel < 1e-6, "{}: {rel:e}", tan.names[k]);
         }
+    }
+
+    /// Every shape and jaw preset at 1 keeps the skin's triangles from folding over.
+    #[test]
+    fn no_shape_folds_the_skin() {
+        let rig = demo();
+        let skin = rig.parts()[0].triangles.clone();
+        let normals = |x: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+            rig.triangles()[skin.clone()]
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| x[i as usize]);
+                    (b - a).cross(&(c - a))
+                })
+                .collect()
+        };
+        let n0 = normals(rig.neutral());
+        let mut names: Vec<String> = rig.blendshape_names().to_vec();
+        names.extend(rig.jaw_presets().iter().map(|j| j.name.clone()));
+        let mut report = Vec::new();
+        for name in &names {
+            let p = rig
+                .apply_settings(&rig.neutral_params(), &[(name.as_str(), 1.0)])
+                .unwrap();
+            let n1 = normals(&rig.evaluate_rig_frame(&p).unwrap());
+            let folded = n0
+                .iter()
+                .zip(&n1)
+                .filter(|(a, b)| a.normalize().dot(&b.normalize()) < 0.2)
+                .count();
+            if folded > 0 {
+                report.push(format!("{name}: {folded}"));
+            }
+        }
+        assert!(
+            report.is_empty(),
+            "triangles turned by more than 78 degrees: {report:?}"
+        );
     }
 
     #[test]
