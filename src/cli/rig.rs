@@ -19,6 +19,16 @@ pub enum RigCommand {
         #[arg(long, default_value_t = 0)]
         subdivide: u32,
     },
+    /// Writes a rig as a directory rig (rig.toml, OBJs, jaw weights) to edit in other tools.
+    Export {
+        #[arg(long, default_value = "demo")]
+        rig: String,
+        /// Loop subdivision levels (demo rig only).
+        #[arg(long, default_value_t = 0)]
+        subdivide: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Wireframe pictures of every shape (docs/rig.md): one PNG per blendshape and jaw preset.
     Pictures {
         #[arg(long, default_value = "demo")]
@@ -121,6 +131,21 @@ pub fn run(cmd: RigCommand) -> anyhow::Result<()> {
                 "parameters ({}): {}",
                 r.num_params(),
                 r.param_names().join(" ")
+            );
+        }
+        RigCommand::Export {
+            rig,
+            subdivide,
+            out,
+        } => {
+            let r = load(&rig, subdivide)?;
+            facesolve::rig::dir_loader::save(&r, &out)?;
+            outln!(
+                text,
+                "wrote {} ({} vertices, {} blendshapes)",
+                out.join("rig.toml").display(),
+                r.num_vertices(),
+                r.blendshapes().len()
             );
         }
         RigCommand::Pictures { rig, out } => {

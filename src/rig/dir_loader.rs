@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Vector2, Vector3};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::{Blendshape, Jaw, Part, Rig, RigData, RigError, Surface, obj};
 
@@ -22,6 +22,18 @@ struct RigToml {
     blendshapes: Vec<ShapeToml>,
     #[serde(default, rename = "part")]
     parts: Vec<PartToml>,
+    /// Splits the neutral's triangles into surfaces; default: one skin part named "face".
+    #[serde(default, rename = "surface")]
+    surfaces: Vec<SurfaceRangeToml>,
+}
+
+#[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct SurfaceRangeToml {
+    name: String,
+    surface: SurfaceToml,
+    /// First and one-past-last triangle of the neutral OBJ (0-based).
+    triangles: [usize; 2],
 }
 
 fn one() -> f64 {
@@ -58,7 +70,7 @@ enum Follows {
     Jaw,
 }
 
-#[derive(Deserialize, Clone, Copy)]
+#[derive(Deserialize, Serialize, Clone, Copy)]
 #[serde(rename_all = "snake_case")]
 enum SurfaceToml {
     Skin,
@@ -75,6 +87,28 @@ struct PartToml {
     follows: Follows,
     #[serde(default = "other")]
     surface: SurfaceToml,
+}
+
+impl From<SurfaceToml> for Surface {
+    fn from(s: SurfaceToml) -> Self {
+        match s {
+            SurfaceToml::Skin => Surface::Skin,
+            SurfaceToml::MouthInterior => Surface::MouthInterior,
+            SurfaceToml::Teeth => Surface::Teeth,
+            SurfaceToml::Other => Surface::Other,
+        }
+    }
+}
+
+impl From<Surface> for SurfaceToml {
+    fn from(s: Surface) -> Self {
+        match s {
+            Surface::Skin => SurfaceToml::Skin,
+            Surface::MouthInterior => SurfaceToml::MouthInterior,
+            Surface::Teeth => SurfaceToml::Teeth,
+            Surface::Other => SurfaceToml::Other,
+        }
+    }
 }
 
 fn other() -> SurfaceToml {
@@ -189,11 +223,46 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
     let mut all_positions = positions;
     let mut triangles = neutral.triangles.clone();
     let mut uvs: Option<Vec<Vector2<f64>>> = neutral.uvs.clone();
-    let mut parts = vec![Part {
-        name: "face".into(),
-        surface: Surface::Skin,
-        triangles: 0..triangles.len(),
-    }];
+    let mut parts = if spec.surfaces.is_empty() {
+        vec![Part {
+            name: "face".into(),
+            surface: Surface::Skin,
+            triangles: 0..triangles.len(),
+        }]
+    } else {
+        let mut next = 0;
+        let mut parts = Vec::new();
+        for r in &spec.surfaces {
+            let [a, b] = r.triangles;
+            if a != next || b < a || b > triangles.len() {
+                return Err(RigError::file(
+                    &toml_path,
+                    format!(
+                        "[[surface]] '{}' covers triangles {a}..{b}; surfaces must follow each \
+                         other from 0 and end at the neutral's {} triangles",
+                        r.name,
+                        triangles.len()
+                    ),
+                ));
+            }
+            next = b;
+            parts.push(Part {
+                name: r.name.clone(),
+                surface: r.surface.into(),
+                triangles: a..b,
+            });
+        }
+        if next != triangles.len() {
+            return Err(RigError::file(
+                &toml_path,
+                format!(
+                    "[[surface]] entries cover {next} of the neutral's {} triangles",
+                    triangles.len()
+                ),
+            ));
+        }
+        parts
+    };
     for part in &spec.parts {
         let p = dir.join(&part.obj);
         let m = obj::read(&p)?;
@@ -222,12 +291,7 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
         };
         parts.push(Part {
             name: part.name.clone(),
-            surface: match part.surface {
-                SurfaceToml::Skin => Surface::Skin,
-                SurfaceToml::MouthInterior => Surface::MouthInterior,
-                SurfaceToml::Teeth => Surface::Teeth,
-                SurfaceToml::Other => Surface::Other,
-            },
+            surface: part.surface.into(),
             triangles: start..triangles.len(),
         });
     }
@@ -248,6 +312,103 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
         jaw_presets: Vec::new(),
     })
     .map_err(|e| RigError::file(&toml_path, e.to_string()))
+}
+
+fn write_obj(
+    path: &Path,
+    positions: &[Vector3<f64>],
+    triangles: &[[u32; 3]],
+    uvs: Option<&[Vector2<f64>]>,
+) -> Result<(), RigError> {
+    use std::fmt::Write as _;
+    let mut s = String::with_capacity(64 * (positions.len() + triangles.len()));
+    s.push_str("# written by facesolve (metres, rig frame: docs/conventions.md, section Rig)\n");
+    // `{}` prints the shortest text that reads back to the same f64.
+    for p in positions {
+        let _ = writeln!(s, "v {} {} {}", p.x, p.y, p.z);
+    }
+    if let Some(uvs) = uvs {
+        for t in uvs {
+            let _ = writeln!(s, "vt {} {}", t.x, t.y);
+        }
+    }
+    for t in triangles {
+        let [a, b, c] = t.map(|v| v + 1);
+        if uvs.is_some() {
+            let _ = writeln!(s, "f {a}/{a} {b}/{b} {c}/{c}");
+        } else {
+            let _ = writeln!(s, "f {a} {b} {c}");
+        }
+    }
+    std::fs::write(path, s).map_err(|error| RigError::Io {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+/// Writes `rig` as a directory rig (rig.toml, neutral.obj, one OBJ per blendshape,
+/// jaw_weights.txt) that [`load`] reads back. Every vertex, extra parts included, goes into the
+/// neutral; the parts become `[[surface]]` ranges.
+pub fn save(rig: &Rig, dir: &Path) -> Result<(), RigError> {
+    std::fs::create_dir_all(dir).map_err(|error| RigError::Io {
+        path: dir.to_path_buf(),
+        error,
+    })?;
+    write_obj(
+        &dir.join("neutral.obj"),
+        rig.neutral(),
+        rig.triangles(),
+        rig.uvs(),
+    )?;
+    let mut toml = format!(
+        "# A facesolve directory rig (docs/rig.md, section \"Directory rigs\").\nname = {:?}\nscale = 1.0\nneutral = \"neutral.obj\"\n\n[jaw]\npivot = [{}, {}, {}]\nweights = \"jaw_weights.txt\"\n",
+        rig.name(),
+        rig.jaw().pivot.x,
+        rig.jaw().pivot.y,
+        rig.jaw().pivot.z
+    );
+    let weights: String = rig.jaw().weights.iter().map(|w| format!("{w}\n")).collect();
+    let wpath = dir.join("jaw_weights.txt");
+    std::fs::write(&wpath, weights).map_err(|error| RigError::Io { path: wpath, error })?;
+    for (k, b) in rig.blendshapes().iter().enumerate() {
+        let mut target = rig.neutral().to_vec();
+        for (&i, d) in b.indices.iter().zip(&b.deltas) {
+            target[i as usize] += d;
+        }
+        let safe: String = b
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let file = format!("shape_{k:02}_{safe}.obj");
+        write_obj(&dir.join(&file), &target, rig.triangles(), None)?;
+        toml.push_str(&format!(
+            "\n[[blendshape]]\nname = {:?}\nobj = {:?}\n",
+            b.name, file
+        ));
+    }
+    for p in rig.parts() {
+        let r = SurfaceRangeToml {
+            name: p.name.clone(),
+            surface: p.surface.into(),
+            triangles: [p.triangles.start, p.triangles.end],
+        };
+        let mut t = toml::Table::new();
+        t.insert(
+            "surface".into(),
+            toml::Value::Array(vec![toml::Value::try_from(r).expect("plain data")]),
+        );
+        toml.push('\n');
+        toml.push_str(&toml::to_string(&t).expect("plain data"));
+    }
+    let tpath = dir.join("rig.toml");
+    std::fs::write(&tpath, toml).map_err(|error| RigError::Io { path: tpath, error })
 }
 
 fn read_weights(path: &Path) -> Result<Vec<f64>, RigError> {
@@ -327,6 +488,40 @@ surface = "teeth"
         assert!((x[4].y - (-0.01)).abs() < 1e-15, "teeth follow the jaw");
         // The toml file itself also loads.
         assert!(Rig::load(d.path().join("rig.toml").to_str().unwrap()).is_ok());
+    }
+
+    #[test]
+    fn the_demo_rig_round_trips_through_a_directory() {
+        let rig = Rig::demo(&Default::default()).unwrap_or_else(|e| panic!("{e}"));
+        let d = tempfile::tempdir().unwrap();
+        save(&rig, d.path()).unwrap();
+        let back = load(d.path()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.name(), rig.name());
+        assert_eq!(back.neutral(), rig.neutral());
+        assert_eq!(back.triangles(), rig.triangles());
+        assert_eq!(back.uvs(), rig.uvs());
+        assert_eq!(back.jaw(), rig.jaw());
+        assert_eq!(back.parts(), rig.parts());
+        assert_eq!(back.blendshape_names(), rig.blendshape_names());
+        let mut p = rig
+            .apply_settings(&rig.neutral_params(), &[("jaw_open", 0.4)])
+            .unwrap();
+        for (k, w) in p.weights.0.iter_mut().enumerate() {
+            *w = 0.1 + 0.05 * k as f64;
+        }
+        let (a, b) = (rig.evaluate(&p).unwrap(), back.evaluate(&p).unwrap());
+        for (x, y) in a.positions.iter().zip(&b.positions) {
+            assert!((x - y).norm() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn surfaces_must_tile_the_neutral() {
+        let e = error_for(
+            "neutral = \"neutral.obj\"\n[[surface]]\nname = \"a\"\nsurface = \"skin\"\ntriangles = [0, 1]\n",
+            &[],
+        );
+        assert!(e.contains("cover 1 of the neutral's 2 triangles"), "{e}");
     }
 
     fn error_for(toml: &str, files: &[(&str, &str)]) -> String {
