@@ -112,7 +112,9 @@ pub fn build(options: &DemoOptions) -> Result<Rig, RigError> {
     if options.teeth {
         extras.push((teeth(&g, &uvs, next), "teeth", Surface::Teeth, TEETH));
     }
+    let mut follows: Vec<Option<(usize, f64)>> = Vec::new();
     for (e, name, surface, colour) in extras {
+        follows.extend(e.follows.iter().copied());
         let start = triangles.len();
         albedo.extend(std::iter::repeat_n(
             Vector3::from(colour),
@@ -128,10 +130,18 @@ pub fn build(options: &DemoOptions) -> Result<Rig, RigError> {
             triangles: start..triangles.len(),
         });
     }
+    // Extra vertices carry a fraction of their lip vertex's motion (the bag's first rings).
     let blendshapes = g
         .all_shapes()
         .into_iter()
-        .map(|(name, dense)| Blendshape::from_dense(name, &dense, 1e-7))
+        .map(|(name, mut dense)| {
+            let carried: Vec<Vector3<f64>> = follows
+                .iter()
+                .map(|f| f.map_or(Vector3::zeros(), |(i, k)| dense[i] * k))
+                .collect();
+            dense.extend(carried);
+            Blendshape::from_dense(name, &dense, 1e-7)
+        })
         .collect();
     let rig = Rig::new(RigData {
         name: "demo".into(),
@@ -326,7 +336,17 @@ mod tests {
     /// Every shape and jaw preset at 1 keeps the skin's triangles from folding over.
     #[test]
     fn no_shape_folds_the_skin() {
-        let rig = demo();
+        for subdivisions in [0, 1] {
+            let rig = Rig::demo(&DemoOptions {
+                subdivisions,
+                ..Default::default()
+            })
+            .unwrap_or_else(|e| panic!("{e}"));
+            assert_no_folds(&rig);
+        }
+    }
+
+    fn assert_no_folds(rig: &Rig) {
         let skin = rig.parts()[0].triangles.clone();
         let normals = |x: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
             rig.triangles()[skin.clone()]

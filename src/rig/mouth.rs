@@ -14,6 +14,8 @@ pub struct Extra {
     pub jaw_weights: Vec<f64>,
     pub uvs: Vec<Vector2<f64>>,
     pub triangles: Vec<[u32; 3]>,
+    /// Per new vertex: the face vertex whose blendshape deltas it carries, and the fraction.
+    pub follows: Vec<Option<(usize, f64)>>,
 }
 
 /// The inner lip loop: upper contour corner to corner, then the lower contour back.
@@ -57,6 +59,8 @@ fn face_has_directed_edge(triangles: &[[u32; 3]], a: u32, b: u32) -> Option<bool
 }
 
 /// Rings behind the lips: depth and vertical bulge (cm), and lateral scale.
+/// Fraction of the lip's blendshape motion each ring carries, so the inner lip moves with the lip.
+const RING_FOLLOW: [f64; 4] = [0.7, 0.35, 0.1, 0.0];
 const RINGS: [(f64, f64, f64); 4] = [
     (0.3, 0.6, 1.05),
     (1.0, 1.0, 1.1),
@@ -88,7 +92,7 @@ pub fn mouth_bag(
     };
     let mut e = Extra::default();
     let mut ring_index: Vec<Vec<u32>> = vec![rim.iter().map(|&i| i as u32).collect()];
-    for &(depth, bulge, scale) in &RINGS {
+    for (&(depth, bulge, scale), &follow) in RINGS.iter().zip(&RING_FOLLOW) {
         let mut ids = Vec::with_capacity(m);
         for (j, &i) in rim.iter().enumerate() {
             let o = p[i] - centre;
@@ -100,6 +104,7 @@ pub fn mouth_bag(
             ids.push(first + e.positions.len() as u32);
             e.positions.push(q);
             e.jaw_weights.push(jaw[i]);
+            e.follows.push((follow > 0.0).then_some((i, follow)));
             e.uvs.push(uvs[i]);
         }
         ring_index.push(ids);
@@ -108,6 +113,7 @@ pub fn mouth_bag(
     e.positions
         .push(Vector3::new(centre.x, centre.y, centre.z - CAP_DEPTH * CM));
     e.jaw_weights.push(0.5);
+    e.follows.push(None);
     e.uvs.push(uvs[rim[0]]);
     let forward = face_has_directed_edge(face_triangles, rim[0] as u32, rim[1] as u32)
         .expect("the inner lip contour borders the face");
@@ -158,6 +164,7 @@ pub fn teeth(g: &FaceGeometry, uvs: &[Vector2<f64>], first: u32) -> Extra {
             for dy in [near, far] {
                 let q = Vector3::new(x, line + dy * CM, z);
                 e.uvs.push(nearest_uv(&q));
+                e.follows.push(None);
                 e.positions.push(q);
                 e.jaw_weights.push(weight);
             }
