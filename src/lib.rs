@@ -9,3 +9,4 @@ pub mod mesh;
 pub mod progress;
 pub mod solver;
 pub mod render;
+pub mod rig;

@@ -24,14 +24,19 @@ pub enum Command {
     /// Benchmarks (results go to docs/benchmarks.md).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Inspect a face rig and draw its shapes.
+    #[command(subcommand)]
+    Rig(rig::RigCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Rig(c) => rig::run(c),
     }
 }
 
 mod bench;
 mod calib;
+mod rig;
