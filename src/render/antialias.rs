@@ -6,10 +6,10 @@
 //! docs/conventions.md, "Rendering", states the coverage rule.
 
 use facesolve_calib::PinholeCamera;
-use nalgebra::{Matrix3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
-use super::geometry::{Frame, NO_VERTEX};
+use super::geometry::Frame;
 use super::raster::NO_TRIANGLE;
 use super::{RgbImage, Scene};
 
@@ -37,10 +37,6 @@ fn projection_jacobian(camera: &PinholeCamera, p: &Vector3<f64>) -> [Vector3<f64
     ]
 }
 
-fn det(a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>) -> f64 {
-    Matrix3::from_columns(&[*a, *b, *c]).determinant()
-}
-
 /// Examines the pair `(p0, p1)`, `p1` right of (or below, `vertical`) `p0`.
 fn analyse(
     frame: &Frame,
@@ -61,6 +57,10 @@ fn analyse(
         frame.depth[p0] < frame.depth[p1]
     };
     let (own, other, tri) = if own_is_0 { (p0, p1, t0) } else { (p1, p0, t1) };
+    let silhouettes = frame.tri_silhouette[tri as usize];
+    if silhouettes == 0 {
+        return None;
+    }
     let dir = if own_is_0 { 1.0 } else { -1.0 };
     let o = Vector2::new((own % w) as f64, (own / w) as f64);
     // (along, across) the pair axis.
@@ -89,18 +89,11 @@ fn analyse(
     if (yb - ya).abs() < (xb - xa).abs() || !(0.0..=1.0).contains(&te) {
         return None;
     }
-    let (va, vb, vk) = (t[(e + 1) % 3], t[(e + 2) % 3], t[e]);
-    let opp = scene.topology.opposite[tri as usize][e];
-    let (pa, pb) = (frame.cam[va as usize], frame.cam[vb as usize]);
-    if opp != NO_VERTEX {
-        // Silhouette iff the neighbour folds to the same side of the eye-edge plane as this
-        // triangle, i.e. it faces away.
-        let s_own = det(&pa, &pb, &frame.cam[vk as usize]);
-        let s_opp = det(&pa, &pb, &frame.cam[opp as usize]);
-        if s_own * s_opp < 0.0 {
-            return None;
-        }
+    if silhouettes & (1 << e) == 0 {
+        return None;
     }
+    let (va, vb) = (t[(e + 1) % 3], t[(e + 2) % 3]);
+    let (pa, pb) = (frame.cam[va as usize], frame.cam[vb as usize]);
     let (target, source, beta, dbeta_dt) = if te < 0.5 {
         (own, other, 0.5 - te, -1.0)
     } else {

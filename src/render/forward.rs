@@ -11,12 +11,12 @@ use super::antialias::AaItem;
 use super::geometry::{Frame, normal_tangents};
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::{Local, local};
-use super::sparse::SparseImage;
+use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local};
+use super::sparse::{Span, SparseImage};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
 /// One sparse tangent image per parameter, in `ParameterSet` order.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct TangentImages {
     pub names: Vec<String>,
     pub images: Vec<SparseImage>,
@@ -42,47 +42,31 @@ struct VertexParam {
     dnormal: Vec<Vector3<f64>>,
 }
 
-/// Triangle-level tangent setup of one vertex parameter.
-#[derive(Clone, Copy, Default)]
+/// Triangle-level tangent inputs of one vertex parameter (see `shading::jacobian`).
+#[derive(Clone, Copy)]
 struct TriParam {
     touched: bool,
-    /// Tangents of the edge functions `c_i = P_j x P_k`.
-    dc: [Vector3<f64>; 3],
-    /// Normal tangent interpolation: dn_a + b1 (dn_b - dn_a) + b2 (dn_c - dn_a).
-    dn: [Vector3<f64>; 3],
+    x: [f64; TRI_INPUTS],
 }
 
 fn tri_param(frame: &Frame, verts: [usize; 3], vp: &VertexParam) -> TriParam {
     let dp = verts.map(|v| vp.dcam[v]);
     let dn = verts.map(|v| vp.dnormal[v]);
     let zero = Vector3::zeros();
+    let mut x = [0.0; TRI_INPUTS];
     if dp.iter().chain(&dn).all(|d| *d == zero) {
-        return TriParam::default();
+        return TriParam { touched: false, x };
     }
     let p = verts.map(|v| frame.cam[v]);
-    let dc = std::array::from_fn(|i| {
+    for i in 0..3 {
         let (j, k) = ((i + 1) % 3, (i + 2) % 3);
-        dp[j].cross(&p[k]) + p[j].cross(&dp[k])
-    });
-    TriParam {
-        touched: true,
-        dc,
-        dn: [dn[0], dn[1] - dn[0], dn[2] - dn[0]],
+        let dc = dp[j].cross(&p[k]) + p[j].cross(&dp[k]);
+        x[3 * i..3 * i + 3].copy_from_slice(dc.as_slice());
     }
-}
-
-/// Colour tangent of the unblended pixel for a vertex parameter.
-#[inline]
-fn vertex_base(l: &Local, tp: &TriParam) -> [f64; 3] {
-    let dm = [l.r.dot(&tp.dc[0]), l.r.dot(&tp.dc[1]), l.r.dot(&tp.dc[2])];
-    let ds = dm[0] + dm[1] + dm[2];
-    let db = std::array::from_fn::<f64, 3, _>(|i| (dm[i] - l.b[i] * ds) * l.inv_s);
-    let dn = tp.dn[0] + tp.dn[1] * l.b[1] + tp.dn[2] * l.b[2];
-    std::array::from_fn(|ch| {
-        let kb = &l.k_b[ch];
-        let kn = &l.k_n[ch];
-        kb[0] * db[0] + kb[1] * db[1] + kb[2] * db[2] + kn[0] * dn.x + kn[1] * dn.y + kn[2] * dn.z
-    })
+    x[9..12].copy_from_slice(dn[0].as_slice());
+    x[12..15].copy_from_slice((dn[1] - dn[0]).as_slice());
+    x[15..18].copy_from_slice((dn[2] - dn[0]).as_slice());
+    TriParam { touched: true, x }
 }
 
 /// Colour tangent of the unblended pixel for an albedo entry (zero if it does not reach it).
@@ -121,15 +105,98 @@ fn albedo_keys(l: &Local, albedo: &Albedo, out: &mut Vec<usize>) {
 struct Source {
     item: AaItem,
     local: Option<Local>,
+    jac: Option<PixelJacobian>,
 }
 
-pub(crate) fn tangents(
+/// Which pixels a vertex parameter reaches: a triangle is touched when any of its corners
+/// moves or turns its normal; a blend when its edge moves or its source pixel is touched.
+struct Reach {
+    moves: Vec<bool>,
+    tri: Vec<bool>,
+}
+
+impl Reach {
+    fn new(scene: &Scene, vp: &VertexParam) -> Self {
+        let zero = Vector3::zeros();
+        let moves: Vec<bool> = vp.dcam.iter().map(|d| *d != zero).collect();
+        let turns: Vec<bool> = vp.dnormal.iter().map(|d| *d != zero).collect();
+        let tri = scene
+            .mesh
+            .triangles
+            .iter()
+            .map(|t| t.iter().any(|&v| moves[v as usize] || turns[v as usize]))
+            .collect();
+        Self { moves, tri }
+    }
+
+    fn pixel(&self, own: u32, items: &[AaItem], tri_id: &[u32]) -> bool {
+        (own != NO_TRIANGLE && self.tri[own as usize])
+            || items.iter().any(|it| {
+                let s = tri_id[it.source as usize];
+                self.moves[it.edge[0] as usize]
+                    || self.moves[it.edge[1] as usize]
+                    || (s != NO_TRIANGLE && self.tri[s as usize])
+            })
+    }
+}
+
+/// Writes one parameter's pixels of one band into its preallocated slice.
+struct BandWriter<'a> {
+    spans: Vec<Span>,
+    values: &'a mut [[f32; 3]],
+    pos: usize,
+}
+
+impl BandWriter<'_> {
+    #[inline]
+    fn push(&mut self, index: u32, value: [f64; 3]) {
+        match self.spans.last_mut() {
+            Some(s) if s.start + s.len == index => s.len += 1,
+            _ => self.spans.push(Span {
+                start: index,
+                len: 1,
+            }),
+        }
+        self.values[self.pos] = value.map(|v| v as f32);
+        self.pos += 1;
+    }
+}
+
+/// Triangle tangent setup of every vertex parameter, computed once per triangle and band.
+struct TriCache {
+    slot: Vec<u32>,
+    store: Vec<TriParam>,
+}
+
+impl TriCache {
+    /// Index of the triangle's first parameter entry in `store`.
+    fn get(&mut self, frame: &Frame, vparams: &[VertexParam], l: &Local) -> usize {
+        let nv = vparams.len();
+        if self.slot[l.tri] == u32::MAX {
+            self.slot[l.tri] = (self.store.len() / nv.max(1)) as u32;
+            self.store
+                .extend(vparams.iter().map(|vp| tri_param(frame, l.verts, vp)));
+        }
+        self.slot[l.tri] as usize * nv
+    }
+}
+
+/// The blend items targeting the pixels of rows `y0..y1`.
+fn band_items(aa: &[AaItem], w: usize, y0: usize, y1: usize) -> &[AaItem] {
+    let a = aa.partition_point(|it| (it.target as usize) < y0 * w);
+    let b = aa.partition_point(|it| (it.target as usize) < y1 * w);
+    &aa[a..b]
+}
+
+/// Fills `out`, reusing its buffers: fresh pages cost more than the arithmetic here.
+pub(crate) fn tangents_into(
     renderer: &Renderer,
     scene: &Scene,
     render: &Render,
     params: &ParameterSet,
     albedo_params: &[AlbedoParam],
-) -> TangentImages {
+    out: &mut TangentImages,
+) {
     let frame = &render.frame;
     let camera = &renderer.camera;
     let (w, h) = (frame.width as usize, frame.height as usize);
@@ -145,92 +212,209 @@ pub(crate) fn tangents(
                 .collect()
         })
         .unwrap_or_default();
+    let reach: Vec<Reach> = vparams.par_iter().map(|vp| Reach::new(scene, vp)).collect();
     let nv = vparams.len();
     let nl = if params.lighting { 3 * SH_COUNT } else { 0 };
+    let ntri = scene.mesh.triangles.len();
+    // Per triangle, the vertex parameters that reach it (compressed rows).
+    let mut tri_reach_start = Vec::with_capacity(ntri + 1);
+    let mut tri_reach: Vec<u32> = Vec::new();
+    for t in 0..ntri {
+        tri_reach_start.push(tri_reach.len() as u32);
+        tri_reach.extend((0..nv as u32).filter(|&k| reach[k as usize].tri[t]));
+    }
+    tri_reach_start.push(tri_reach.len() as u32);
+    let all_params: Vec<u32> = (0..nv as u32).collect();
+    let nbands = h.div_ceil(BAND_ROWS);
+    let aa = &frame.aa;
+    let ids = &frame.tri_id;
+
+    // Pass 1: how many pixels each band stores for each vertex parameter, and how many pixels
+    // it shades at all (what every lighting parameter stores).
+    let counts: Vec<(Vec<usize>, usize)> = (0..nbands)
+        .into_par_iter()
+        .map(|band| {
+            let y0 = band * BAND_ROWS;
+            let y1 = (y0 + BAND_ROWS).min(h);
+            let items = band_items(aa, w, y0, y1);
+            let mut cursor = 0;
+            let mut hist = vec![0u32; ntri];
+            let mut seen = Vec::new();
+            let mut counts = vec![0usize; nv];
+            let mut shaded = 0;
+            for p in y0 * w..y1 * w {
+                let start = cursor;
+                while cursor < items.len() && items[cursor].target as usize == p {
+                    cursor += 1;
+                }
+                let mine = &items[start..cursor];
+                let id = ids[p];
+                if id == NO_TRIANGLE && mine.is_empty() {
+                    continue;
+                }
+                shaded += 1;
+                if mine.is_empty() {
+                    if hist[id as usize] == 0 {
+                        seen.push(id as usize);
+                    }
+                    hist[id as usize] += 1;
+                } else {
+                    for (c, r) in counts.iter_mut().zip(&reach) {
+                        *c += r.pixel(id, mine, ids) as usize;
+                    }
+                }
+            }
+            for &t in &seen {
+                for (c, r) in counts.iter_mut().zip(&reach) {
+                    if r.tri[t] {
+                        *c += hist[t] as usize;
+                    }
+                }
+            }
+            (counts, shaded)
+        })
+        .collect();
+
+    // One exact allocation per image, split into band slices.
+    let totals: Vec<usize> = (0..nv + nl)
+        .map(|k| {
+            counts
+                .iter()
+                .map(|(c, s)| if k < nv { c[k] } else { *s })
+                .sum()
+        })
+        .collect();
+    let mut old = std::mem::take(&mut out.images);
+    old.truncate(totals.len());
+    old.resize_with(totals.len(), SparseImage::default);
+    let mut reused_spans = Vec::with_capacity(totals.len());
+    let mut storage: Vec<Vec<[f32; 3]>> = Vec::with_capacity(totals.len());
+    for (img, &n) in old.iter_mut().zip(&totals) {
+        let mut v = std::mem::take(&mut img.values);
+        v.clear();
+        v.resize(n, [0.0; 3]);
+        storage.push(v);
+        let mut s = std::mem::take(&mut img.spans);
+        s.clear();
+        reused_spans.push(s);
+    }
+    let mut band_slices: Vec<Vec<&mut [[f32; 3]]>> = (0..nbands).map(|_| Vec::new()).collect();
+    for (k, buf) in storage.iter_mut().enumerate() {
+        let mut rest: &mut [[f32; 3]] = buf.as_mut_slice();
+        for (band, (c, s)) in counts.iter().enumerate() {
+            let n = if k < nv { c[k] } else { *s };
+            let (head, tail) = rest.split_at_mut(n);
+            band_slices[band].push(head);
+            rest = tail;
+        }
+    }
     let albedo_index: HashMap<usize, usize> = albedo_params
         .iter()
         .enumerate()
-        .map(|(q, a)| (a.index * 3 + a.channel, nv + nl + q))
+        .map(|(q, a)| (a.index * 3 + a.channel, q))
         .collect();
-    let np = nv + nl + albedo_params.len();
-    let aa = &frame.aa;
-    let nbands = h.div_ceil(BAND_ROWS);
 
-    let bands: Vec<Vec<SparseImage>> = (0..nbands)
+    // Pass 2: the values.
+    let band_spans: Vec<(Vec<Vec<Span>>, Vec<SparseImage>)> = band_slices
         .into_par_iter()
-        .map(|band| {
-            let mut out = vec![SparseImage::new(frame.width, frame.height); np];
+        .enumerate()
+        .map(|(band, slices)| {
+            let mut writers: Vec<BandWriter> = slices
+                .into_iter()
+                .map(|values| BandWriter {
+                    spans: Vec::new(),
+                    values,
+                    pos: 0,
+                })
+                .collect();
+            let mut albedo_out =
+                vec![SparseImage::new(frame.width, frame.height); albedo_params.len()];
             let y0 = band * BAND_ROWS;
             let y1 = (y0 + BAND_ROWS).min(h);
-            let mut cursor = aa.partition_point(|it| (it.target as usize) < y0 * w);
-            let mut cache_tri = usize::MAX;
-            let mut cache: Vec<TriParam> = vec![TriParam::default(); nv];
+            let items = band_items(aa, w, y0, y1);
+            let mut cursor = 0;
+            // Triangle tangent setup, computed once per triangle and band.
+            let mut cache = TriCache {
+                slot: vec![u32::MAX; ntri],
+                store: Vec::new(),
+            };
             let mut sources: Vec<Source> = Vec::new();
             let mut keys: Vec<usize> = Vec::new();
             for y in y0..y1 {
                 for x in 0..w {
                     let p = y * w + x;
-                    let id = frame.tri_id[p];
-                    sources.clear();
-                    while cursor < aa.len() && aa[cursor].target as usize == p {
-                        let item = aa[cursor];
-                        let s = item.source as usize;
-                        let sid = frame.tri_id[s];
-                        let local = (sid != NO_TRIANGLE)
-                            .then(|| local(frame, camera, scene, sid as usize, s % w, s / w, true));
-                        sources.push(Source { item, local });
+                    let id = ids[p];
+                    let start = cursor;
+                    while cursor < items.len() && items[cursor].target as usize == p {
                         cursor += 1;
                     }
-                    if id == NO_TRIANGLE && sources.is_empty() {
+                    let mine = &items[start..cursor];
+                    if id == NO_TRIANGLE && mine.is_empty() {
                         continue;
+                    }
+                    sources.clear();
+                    for item in mine {
+                        let s = item.source as usize;
+                        let sid = ids[s];
+                        let local = (sid != NO_TRIANGLE)
+                            .then(|| local(frame, camera, scene, sid as usize, s % w, s / w, true));
+                        let jac = (nv > 0).then(|| local.as_ref().map(jacobian)).flatten();
+                        sources.push(Source {
+                            item: *item,
+                            local,
+                            jac,
+                        });
                     }
                     let own = (id != NO_TRIANGLE)
                         .then(|| local(frame, camera, scene, id as usize, x, y, true));
-                    if let Some(l) = &own
-                        && l.tri != cache_tri
-                    {
-                        cache_tri = l.tri;
-                        for (c, vp) in cache.iter_mut().zip(&vparams) {
-                            *c = tri_param(frame, l.verts, vp);
-                        }
-                    }
+                    let own_jac = (nv > 0).then(|| own.as_ref().map(jacobian)).flatten();
+                    let own_base = own.as_ref().map(|l| cache.get(frame, &vparams, l));
+                    let src_base: Vec<Option<usize>> = sources
+                        .iter()
+                        .map(|s| s.local.as_ref().map(|l| cache.get(frame, &vparams, l)))
+                        .collect();
+                    let store = &cache.store;
                     let beta_sum: f64 = sources.iter().map(|s| s.item.beta).sum();
 
                     // Vertex parameters.
-                    for k in 0..nv {
-                        let mut touched = false;
-                        let base = match &own {
-                            Some(l) if cache[k].touched => {
-                                touched = true;
-                                vertex_base(l, &cache[k])
+                    // Without blends a pixel is reached exactly by its triangle's parameters.
+                    let ks: &[u32] = if !mine.is_empty() {
+                        &all_params
+                    } else if id != NO_TRIANGLE {
+                        let t = id as usize;
+                        &tri_reach[tri_reach_start[t] as usize..tri_reach_start[t + 1] as usize]
+                    } else {
+                        &[]
+                    };
+                    for &k in ks {
+                        let k = k as usize;
+                        if !mine.is_empty() && !reach[k].pixel(id, mine, ids) {
+                            continue;
+                        }
+                        let base = match (&own_jac, own_base) {
+                            (Some(j), Some(b)) if store[b + k].touched => {
+                                contract(j, &store[b + k].x)
                             }
                             _ => [0.0; 3],
                         };
-                        let mut v = base;
-                        for s in &sources {
+                        let mut v = base.map(|b| b * (1.0 - beta_sum));
+                        let vp = &vparams[k];
+                        for (s, sb) in sources.iter().zip(&src_base) {
                             let it = &s.item;
-                            let vp = &vparams[k];
                             let dbeta = it.dbeta_da.dot(&vp.dcam[it.edge[0] as usize])
                                 + it.dbeta_db.dot(&vp.dcam[it.edge[1] as usize]);
-                            let src = s.local.as_ref().and_then(|sl| {
-                                let tp = tri_param(frame, sl.verts, vp);
-                                tp.touched.then(|| vertex_base(sl, &tp))
-                            });
-                            if dbeta != 0.0 || src.is_some() {
-                                touched = true;
-                            }
-                            let src = src.unwrap_or([0.0; 3]);
+                            let src = match (&s.jac, sb) {
+                                (Some(j), Some(b)) if store[b + k].touched => {
+                                    contract(j, &store[b + k].x)
+                                }
+                                _ => [0.0; 3],
+                            };
                             for c in 0..3 {
                                 v[c] +=
                                     dbeta * (it.c_source[c] - it.c_target[c]) + it.beta * src[c];
                             }
                         }
-                        if touched {
-                            for c in 0..3 {
-                                v[c] -= beta_sum * base[c];
-                            }
-                            out[k].push(p as u32, v.map(|x| x as f32));
-                        }
+                        writers[k].push(p as u32, v);
                     }
 
                     // Lighting: colour = albedo * sum_j L_j transfer_j, per channel.
@@ -240,14 +424,13 @@ pub(crate) fn tangents(
                                 let at = |l: &Option<Local>| {
                                     l.as_ref().map_or(0.0, |l| l.albedo[c] * l.transfer[j])
                                 };
-                                let base = at(&own);
-                                let mut v = base * (1.0 - beta_sum);
+                                let mut v = at(&own) * (1.0 - beta_sum);
                                 for s in &sources {
                                     v += s.item.beta * at(&s.local);
                                 }
-                                let mut px = [0.0f32; 3];
-                                px[c] = v as f32;
-                                out[nv + 3 * j + c].push(p as u32, px);
+                                let mut px = [0.0; 3];
+                                px[c] = v;
+                                writers[nv + 3 * j + c].push(p as u32, px);
                             }
                         }
                     }
@@ -269,39 +452,51 @@ pub(crate) fn tangents(
                             let Some(&q) = albedo_index.get(key) else {
                                 continue;
                             };
-                            let a = &albedo_params[q - nv - nl];
+                            let a = &albedo_params[q];
                             let at = |l: &Option<Local>| {
                                 l.as_ref()
                                     .map_or([0.0; 3], |l| albedo_base(l, scene.albedo, a))
                             };
-                            let base = at(&own);
-                            let mut v = base.map(|b| b * (1.0 - beta_sum));
+                            let mut v = at(&own).map(|b| b * (1.0 - beta_sum));
                             for s in &sources {
                                 let sv = at(&s.local);
                                 for c in 0..3 {
                                     v[c] += s.item.beta * sv[c];
                                 }
                             }
-                            out[q].push(p as u32, v.map(|x| x as f32));
+                            albedo_out[q].push(p as u32, v.map(|x| x as f32));
                         }
                     }
                 }
             }
-            out
+            debug_assert!(writers.iter().all(|wr| wr.pos == wr.values.len()));
+            (writers.into_iter().map(|wr| wr.spans).collect(), albedo_out)
         })
         .collect();
 
-    let mut images: Vec<SparseImage> = vec![SparseImage::new(frame.width, frame.height); np];
-    for band in bands {
-        for (img, part) in images.iter_mut().zip(band) {
+    let mut images: Vec<SparseImage> = storage
+        .into_iter()
+        .zip(reused_spans)
+        .map(|(values, spans)| SparseImage {
+            width: frame.width,
+            height: frame.height,
+            spans,
+            values,
+        })
+        .collect();
+    let mut albedo_images = vec![SparseImage::new(frame.width, frame.height); albedo_params.len()];
+    for (spans, albedo_part) in band_spans {
+        for (img, s) in images.iter_mut().zip(spans) {
+            img.append_spans(s);
+        }
+        for (img, part) in albedo_images.iter_mut().zip(albedo_part) {
             img.append(part);
         }
     }
-    for img in &mut images {
+    for img in &mut albedo_images {
         img.shrink_to_fit();
     }
-    TangentImages {
-        names: params.names(albedo_params),
-        images,
-    }
+    images.extend(albedo_images);
+    out.names = params.names(albedo_params);
+    out.images = images;
 }

@@ -156,53 +156,85 @@ pub(crate) struct Frame {
     pub tri_c: Vec<[Vector3<f64>; 3]>,
     /// Triangle is drawn (in front of the near plane, and facing the camera when culling).
     pub tri_drawn: Vec<bool>,
+    /// Bit `e` set: edge `e` of the triangle is a silhouette (no neighbour across it, or the
+    /// neighbour folds to the same side of the eye-edge plane, i.e. faces away).
+    pub tri_silhouette: Vec<u8>,
     pub tri_id: Vec<u32>,
     pub depth: Vec<f64>,
     pub aa: Vec<AaItem>,
 }
 
 impl Frame {
-    pub fn new(camera: &PinholeCamera, options: &RenderOptions, scene: &Scene) -> Self {
+    pub fn empty() -> Self {
+        Self {
+            width: 0,
+            height: 0,
+            rot: Matrix3::identity(),
+            cam: Vec::new(),
+            proj: Vec::new(),
+            normals: Vec::new(),
+            normal_len: Vec::new(),
+            tri_c: Vec::new(),
+            tri_drawn: Vec::new(),
+            tri_silhouette: Vec::new(),
+            tri_id: Vec::new(),
+            depth: Vec::new(),
+            aa: Vec::new(),
+        }
+    }
+
+    /// Per-vertex and per-triangle setup, reusing this frame's allocations. The pixel buffers
+    /// are sized here and cleared by the rasterizer.
+    pub fn prepare(&mut self, camera: &PinholeCamera, options: &RenderOptions, scene: &Scene) {
         let mesh = scene.mesh;
         let rt = camera.rt_cam_ref;
-        let cam: Vec<Vector3<f64>> = mesh.positions.iter().map(|x| rt.apply(x)).collect();
-        let proj = cam
-            .iter()
-            .map(|p| {
-                if p.z > 0.0 {
-                    camera.project(p)
-                } else {
-                    Vector2::new(f64::NAN, f64::NAN)
-                }
-            })
-            .collect();
+        self.width = camera.width;
+        self.height = camera.height;
+        self.rot = rt.matrix();
+        self.cam.clear();
+        self.cam.extend(mesh.positions.iter().map(|x| rt.apply(x)));
+        self.proj.clear();
+        self.proj.extend(self.cam.iter().map(|p| {
+            if p.z > 0.0 {
+                camera.project(p)
+            } else {
+                Vector2::new(f64::NAN, f64::NAN)
+            }
+        }));
         let (normals, normal_len) = vertex_normals(mesh);
-        let mut tri_c = Vec::with_capacity(mesh.triangles.len());
-        let mut tri_drawn = Vec::with_capacity(mesh.triangles.len());
-        for t in &mesh.triangles {
-            let [a, b, c] = t.map(|i| cam[i as usize]);
+        self.normals = normals;
+        self.normal_len = normal_len;
+        self.tri_c.clear();
+        self.tri_drawn.clear();
+        self.tri_silhouette.clear();
+        for (f, t) in mesh.triangles.iter().enumerate() {
+            let p = t.map(|i| self.cam[i as usize]);
+            let [a, b, c] = p;
             let cs = [b.cross(&c), c.cross(&a), a.cross(&b)];
             // Facing the camera: the eye (origin) is on the outer side, a . N < 0.
             let facing = a.dot(&(cs[0] + cs[1] + cs[2])) < 0.0;
             let in_front = a.z > options.near && b.z > options.near && c.z > options.near;
-            tri_drawn.push(in_front && (facing || !options.cull_back_faces));
-            tri_c.push(cs);
+            self.tri_drawn
+                .push(in_front && (facing || !options.cull_back_faces));
+            self.tri_c.push(cs);
+            let mut mask = 0u8;
+            for e in 0..3 {
+                let opp = scene.topology.opposite[f][e];
+                let silhouette = opp == NO_VERTEX || {
+                    // det(P_a, P_b, X) = X . (P_a x P_b) = X . c_e for edge e = (a, b).
+                    let (pa, pb) = (p[(e + 1) % 3], p[(e + 2) % 3]);
+                    let plane = pa.cross(&pb);
+                    plane.dot(&p[e]) * plane.dot(&self.cam[opp as usize]) >= 0.0
+                };
+                mask |= (silhouette as u8) << e;
+            }
+            self.tri_silhouette.push(mask);
         }
         let npix = camera.width as usize * camera.height as usize;
-        Self {
-            width: camera.width,
-            height: camera.height,
-            rot: rt.matrix(),
-            cam,
-            proj,
-            normals,
-            normal_len,
-            tri_c,
-            tri_drawn,
-            tri_id: vec![super::raster::NO_TRIANGLE; npix],
-            depth: vec![f64::INFINITY; npix],
-            aa: Vec::new(),
-        }
+        // Resizing keeps old contents; the rasterizer clears every band it owns.
+        self.tri_id.resize(npix, super::raster::NO_TRIANGLE);
+        self.depth.resize(npix, f64::INFINITY);
+        self.aa.clear();
     }
 }
 

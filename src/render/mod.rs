@@ -12,6 +12,7 @@ mod antialias;
 mod crop;
 mod forward;
 mod geometry;
+pub mod obj;
 pub mod primitives;
 mod raster;
 mod reverse;
@@ -303,6 +304,18 @@ pub struct Render {
 }
 
 impl Render {
+    /// A render with no buffers yet, for `Renderer::render_into`.
+    pub fn empty() -> Self {
+        Self {
+            image: RgbImage {
+                width: 0,
+                height: 0,
+                pixels: Vec::new(),
+            },
+            frame: geometry::Frame::empty(),
+        }
+    }
+
     /// Triangle seen through each pixel centre, `None` for background.
     pub fn triangle_at(&self, x: u32, y: u32) -> Option<u32> {
         let id = self.frame.tri_id[y as usize * self.image.width as usize + x as usize];
@@ -333,15 +346,24 @@ impl Renderer {
     }
 
     pub fn render(&self, scene: &Scene) -> Result<Render, RenderError> {
+        let mut out = Render::empty();
+        self.render_into(scene, &mut out)?;
+        Ok(out)
+    }
+
+    /// As `render`, reusing the buffers of a previous render (no page faults on the image and
+    /// visibility buffers when rendering repeatedly, as a solver does).
+    pub fn render_into(&self, scene: &Scene, out: &mut Render) -> Result<(), RenderError> {
         scene.validate(&self.camera)?;
-        let mut frame = geometry::Frame::new(&self.camera, &self.options, scene);
-        raster::rasterize(&mut frame, &self.camera, &self.options, scene.mesh);
-        let mut image = shading::shade_image(&frame, &self.camera, scene);
+        let frame = &mut out.frame;
+        frame.prepare(&self.camera, &self.options, scene);
+        raster::rasterize(frame, &self.camera, &self.options, scene.mesh);
+        shading::shade_image(frame, &self.camera, scene, &mut out.image);
         if self.options.antialias {
-            frame.aa = antialias::find_edges(&frame, &self.camera, scene, &image);
-            antialias::apply(&frame.aa, &mut image);
+            frame.aa = antialias::find_edges(frame, &self.camera, scene, &out.image);
+            antialias::apply(&frame.aa, &mut out.image);
         }
-        Ok(Render { image, frame })
+        Ok(())
     }
 
     /// Forward mode: one sparse tangent image per parameter.
@@ -351,9 +373,31 @@ impl Renderer {
         render: &Render,
         params: &ParameterSet,
     ) -> Result<TangentImages, RenderError> {
+        let mut out = TangentImages::default();
+        self.tangents_into(scene, render, params, &mut out)?;
+        Ok(out)
+    }
+
+    /// As `tangents`, reusing the storage of earlier tangent images.
+    pub fn tangents_into(
+        &self,
+        scene: &Scene,
+        render: &Render,
+        params: &ParameterSet,
+        out: &mut TangentImages,
+    ) -> Result<(), RenderError> {
         scene.validate(&self.camera)?;
         let albedo = params.validate(scene)?;
-        Ok(forward::tangents(self, scene, render, params, &albedo))
+        if render.frame.tri_id.len() != render.image.pixels.len()
+            || render.image.width != self.camera.width
+            || render.image.height != self.camera.height
+        {
+            return Err(RenderError::Camera(
+                "the render was not made with this renderer's camera".into(),
+            ));
+        }
+        forward::tangents_into(self, scene, render, params, &albedo, out);
+        Ok(())
     }
 
     /// Reverse mode: `J^T adjoint` for the same parameters, plus the gradient with respect to

@@ -77,6 +77,8 @@ pub(crate) fn rasterize(
         .zip(frame.depth.par_chunks_mut(BAND_ROWS * w))
         .enumerate()
         .for_each(|(band, (ids, depth))| {
+            ids.fill(NO_TRIANGLE);
+            depth.fill(f64::INFINITY);
             let y_start = band * BAND_ROWS;
             let y_end = y_start + ids.len() / w;
             for &(f, bb) in &bins[band] {

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::geometry::normal_adjoint;
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::local;
+use super::shading::{Local, TRI_INPUTS, local};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
 #[derive(Clone, Debug)]
@@ -24,29 +24,28 @@ pub struct Gradient {
     pub albedo: Vec<[f64; 3]>,
 }
 
+/// Adjoints summed over a band: per triangle, of its tangent inputs (`shading::jacobian`),
+/// which are pulled back to vertices once per triangle rather than once per pixel.
 struct Accum {
-    cam: Vec<Vector3<f64>>,
-    normal: Vec<Vector3<f64>>,
+    tri: Vec<[f64; TRI_INPUTS]>,
     lighting: [[f64; 3]; SH_COUNT],
     albedo: Vec<[f64; 3]>,
 }
 
 impl Accum {
-    fn new(nv: usize, nalbedo: usize) -> Self {
+    fn new(ntri: usize, nalbedo: usize) -> Self {
         Self {
-            cam: vec![Vector3::zeros(); nv],
-            normal: vec![Vector3::zeros(); nv],
+            tri: vec![[0.0; TRI_INPUTS]; ntri],
             lighting: [[0.0; 3]; SH_COUNT],
             albedo: vec![[0.0; 3]; nalbedo],
         }
     }
 
     fn add(mut self, o: Accum) -> Accum {
-        for (a, b) in self.cam.iter_mut().zip(&o.cam) {
-            *a += b;
-        }
-        for (a, b) in self.normal.iter_mut().zip(&o.normal) {
-            *a += b;
+        for (a, b) in self.tri.iter_mut().zip(&o.tri) {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
         }
         for (a, b) in self.lighting.iter_mut().zip(&o.lighting) {
             for c in 0..3 {
@@ -62,6 +61,30 @@ impl Accum {
     }
 }
 
+/// Adds `sum_ch g[ch] * shading::jacobian(l)[ch]` to `xb`, without forming the Jacobian.
+#[inline]
+fn accumulate(l: &Local, g: &[f64; 3], xb: &mut [f64; TRI_INPUTS]) {
+    let mut w = [0.0; 3];
+    let mut kn = [0.0; 3];
+    for ch in 0..3 {
+        let kb = &l.k_b[ch];
+        let kbb = kb[0] * l.b[0] + kb[1] * l.b[1] + kb[2] * l.b[2];
+        for i in 0..3 {
+            w[i] += g[ch] * (kb[i] - kbb);
+            kn[i] += g[ch] * l.k_n[ch][i];
+        }
+    }
+    for i in 0..3 {
+        let wi = w[i] * l.inv_s;
+        xb[3 * i] += wi * l.r.x;
+        xb[3 * i + 1] += wi * l.r.y;
+        xb[3 * i + 2] += wi * l.r.z;
+        xb[9 + i] += kn[i];
+        xb[12 + i] += kn[i] * l.b[1];
+        xb[15 + i] += kn[i] * l.b[2];
+    }
+}
+
 pub(crate) fn vjp(
     renderer: &Renderer,
     scene: &Scene,
@@ -74,6 +97,7 @@ pub(crate) fn vjp(
     let camera = &renderer.camera;
     let (w, h) = (frame.width as usize, frame.height as usize);
     let nv = scene.mesh.positions.len();
+    let ntri = scene.mesh.triangles.len();
     let want_albedo = !albedo_params.is_empty();
     let nalbedo = if want_albedo { scene.albedo.len() } else { 0 };
 
@@ -97,7 +121,7 @@ pub(crate) fn vjp(
     let acc = (0..nbands)
         .into_par_iter()
         .fold(
-            || Accum::new(nv, nalbedo),
+            || Accum::new(ntri, nalbedo),
             |mut acc, band| {
                 let y0 = band * BAND_ROWS;
                 let y1 = (y0 + BAND_ROWS).min(h);
@@ -117,28 +141,7 @@ pub(crate) fn vjp(
                             continue;
                         }
                         let l = local(frame, camera, scene, id as usize, x, y, true);
-                        let mut bbar = [0.0; 3];
-                        let mut nbar = Vector3::zeros();
-                        for c in 0..3 {
-                            for i in 0..3 {
-                                bbar[i] += g[c] * l.k_b[c][i];
-                            }
-                            nbar += Vector3::from(l.k_n[c]) * g[c];
-                        }
-                        for i in 0..3 {
-                            acc.normal[l.verts[i]] += nbar * l.b[i];
-                        }
-                        // b_i = m_i / S: m_bar_j = (b_bar_j - sum_i b_bar_i b_i) / S.
-                        let bb: f64 = (0..3).map(|i| bbar[i] * l.b[i]).sum();
-                        let cbar: [Vector3<f64>; 3] =
-                            std::array::from_fn(|j| l.r * ((bbar[j] - bb) * l.inv_s));
-                        // c_i = P_j x P_k: P_j_bar += P_k x c_bar, P_k_bar += c_bar x P_j.
-                        for i in 0..3 {
-                            let (j, k) = ((i + 1) % 3, (i + 2) % 3);
-                            let (pj, pk) = (frame.cam[l.verts[j]], frame.cam[l.verts[k]]);
-                            acc.cam[l.verts[j]] += pk.cross(&cbar[i]);
-                            acc.cam[l.verts[k]] += cbar[i].cross(&pj);
-                        }
+                        accumulate(&l, &g, &mut acc.tri[l.tri]);
                         if params.lighting {
                             for j in 0..SH_COUNT {
                                 for c in 0..3 {
@@ -171,20 +174,39 @@ pub(crate) fn vjp(
                 acc
             },
         )
-        .reduce(|| Accum::new(nv, nalbedo), Accum::add);
+        .reduce(|| Accum::new(ntri, nalbedo), Accum::add);
+
+    // Triangle input adjoints to camera-frame positions and unit vertex normals:
+    // dc_i = dP_j x P_k + P_j x dP_k, so P_j_bar += P_k x c_bar_i and P_k_bar += c_bar_i x P_j.
+    let mut cam_bar = edge_cam;
+    let mut normal_bar = vec![Vector3::zeros(); nv];
+    for (t, xb) in scene.mesh.triangles.iter().zip(&acc.tri) {
+        if xb.iter().all(|v| *v == 0.0) {
+            continue;
+        }
+        let v = t.map(|i| i as usize);
+        for i in 0..3 {
+            let (j, k) = ((i + 1) % 3, (i + 2) % 3);
+            let cb = Vector3::new(xb[3 * i], xb[3 * i + 1], xb[3 * i + 2]);
+            let (pj, pk) = (frame.cam[v[j]], frame.cam[v[k]]);
+            cam_bar[v[j]] += pk.cross(&cb);
+            cam_bar[v[k]] += cb.cross(&pj);
+        }
+        let na = Vector3::new(xb[9], xb[10], xb[11]);
+        let nb = Vector3::new(xb[12], xb[13], xb[14]);
+        let nc = Vector3::new(xb[15], xb[16], xb[17]);
+        normal_bar[v[0]] += na - nb - nc;
+        normal_bar[v[1]] += nb;
+        normal_bar[v[2]] += nc;
+    }
 
     let rt = frame.rot.transpose();
-    let mut positions: Vec<Vector3<f64>> = acc
-        .cam
-        .iter()
-        .zip(&edge_cam)
-        .map(|(a, e)| rt * (a + e))
-        .collect();
+    let mut positions: Vec<Vector3<f64>> = cam_bar.iter().map(|a| rt * a).collect();
     normal_adjoint(
         scene.mesh,
         &frame.normals,
         &frame.normal_len,
-        &acc.normal,
+        &normal_bar,
         &mut positions,
     );
 

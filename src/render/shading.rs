@@ -120,24 +120,121 @@ pub(crate) fn local(
     out
 }
 
-/// The image before antialiasing: surface colour at covered pixel centres, background elsewhere.
-pub(crate) fn shade_image(frame: &Frame, camera: &PinholeCamera, scene: &Scene) -> RgbImage {
-    let w = frame.width as usize;
-    let mut pixels = match scene.background {
-        Background::Colour(c) => vec![*c; w * frame.height as usize],
-        Background::Image(img) => img.pixels.clone(),
-    };
-    pixels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let ids = &frame.tri_id[y * w..(y + 1) * w];
-        for (x, (px, &id)) in row.iter_mut().zip(ids).enumerate() {
-            if id != NO_TRIANGLE {
-                *px = local(frame, camera, scene, id as usize, x, y, false).colour;
-            }
+/// Number of triangle-level tangent inputs of a pixel's colour: the tangents of the three
+/// edge functions `c_i` and of the interpolated normal (`dn_a`, `dn_b - dn_a`, `dn_c - dn_a`).
+pub(crate) const TRI_INPUTS: usize = 18;
+
+/// d colour / d (triangle tangent inputs) in factored form: with `dm_i = r . dc_i` and
+/// `dn = dn_a + b1 (dn_b - dn_a) + b2 (dn_c - dn_a)`, a colour tangent is
+/// `q . dm + kn . dn`, from `db_i = (dm_i - b_i sum_j dm_j) / S`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PixelJacobian {
+    rx: f64,
+    ry: f64,
+    b1: f64,
+    b2: f64,
+    q: [[f64; 3]; 3],
+    kn: [[f64; 3]; 3],
+}
+
+pub(crate) fn jacobian(l: &Local) -> PixelJacobian {
+    let mut q = [[0.0; 3]; 3];
+    for ch in 0..3 {
+        let kb = &l.k_b[ch];
+        let kbb = kb[0] * l.b[0] + kb[1] * l.b[1] + kb[2] * l.b[2];
+        for i in 0..3 {
+            q[ch][i] = (kb[i] - kbb) * l.inv_s;
         }
-    });
-    RgbImage {
-        width: frame.width,
-        height: frame.height,
-        pixels,
     }
+    PixelJacobian {
+        rx: l.r.x,
+        ry: l.r.y,
+        b1: l.b[1],
+        b2: l.b[2],
+        q,
+        kn: l.k_n,
+    }
+}
+
+#[inline]
+pub(crate) fn contract(j: &PixelJacobian, x: &[f64; TRI_INPUTS]) -> [f64; 3] {
+    let dm = [
+        x[0] * j.rx + x[1] * j.ry + x[2],
+        x[3] * j.rx + x[4] * j.ry + x[5],
+        x[6] * j.rx + x[7] * j.ry + x[8],
+    ];
+    let dn = [
+        x[9] + j.b1 * x[12] + j.b2 * x[15],
+        x[10] + j.b1 * x[13] + j.b2 * x[16],
+        x[11] + j.b1 * x[14] + j.b2 * x[17],
+    ];
+    std::array::from_fn(|ch| {
+        let (q, kn) = (&j.q[ch], &j.kn[ch]);
+        q[0] * dm[0] + q[1] * dm[1] + q[2] * dm[2] + kn[0] * dn[0] + kn[1] * dn[1] + kn[2] * dn[2]
+    })
+}
+
+/// Colour at a pixel centre: the lean path of `local` for plain renders.
+#[inline]
+fn colour(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    scene: &Scene,
+    tri: usize,
+    x: usize,
+    y: usize,
+) -> [f64; 3] {
+    let t = &scene.mesh.triangles[tri];
+    let r = ray(camera, x as f64, y as f64);
+    let c = &frame.tri_c[tri];
+    let m = [r.dot(&c[0]), r.dot(&c[1]), r.dot(&c[2])];
+    let inv_s = 1.0 / (m[0] + m[1] + m[2]);
+    let b = m.map(|v| v * inv_s);
+    let (v0, v1, v2) = (t[0] as usize, t[1] as usize, t[2] as usize);
+    let nsum = frame.normals[v0] * b[0] + frame.normals[v1] * b[1] + frame.normals[v2] * b[2];
+    let n = nsum / nsum.norm();
+    let shade = scene.lighting.shade(&n);
+    let albedo = match scene.albedo {
+        Albedo::PerVertex(colours) => {
+            let (a0, a1, a2) = (colours[v0], colours[v1], colours[v2]);
+            std::array::from_fn(|ch| a0[ch] * b[0] + a1[ch] * b[1] + a2[ch] * b[2])
+        }
+        Albedo::Texture(tex) => {
+            let uvs = scene
+                .mesh
+                .uvs
+                .as_ref()
+                .expect("validated: texture needs UVs");
+            tex.sample_colour(&(uvs[v0] * b[0] + uvs[v1] * b[1] + uvs[v2] * b[2]))
+        }
+    };
+    std::array::from_fn(|ch| albedo[ch] * shade[ch])
+}
+
+/// The image before antialiasing: surface colour at covered pixel centres, background elsewhere.
+pub(crate) fn shade_image(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    scene: &Scene,
+    out: &mut RgbImage,
+) {
+    let w = frame.width as usize;
+    out.width = frame.width;
+    out.height = frame.height;
+    out.pixels.resize(w * frame.height as usize, [0.0; 3]);
+    out.pixels
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            match scene.background {
+                Background::Colour(c) => row.fill(*c),
+                Background::Image(img) => row.copy_from_slice(&img.pixels[y * w..(y + 1) * w]),
+            }
+            let ids = &frame.tri_id[y * w..(y + 1) * w];
+            for (x, (px, &id)) in row.iter_mut().zip(ids).enumerate() {
+                if id != NO_TRIANGLE {
+                    *px = colour(frame, camera, scene, id as usize, x, y);
+                }
+            }
+        });
 }

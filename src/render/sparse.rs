@@ -54,6 +54,18 @@ impl SparseImage {
         self.values.append(&mut other.values);
     }
 
+    /// Appends spans (after every stored one) whose values were already stored.
+    pub(crate) fn append_spans(&mut self, spans: Vec<Span>) {
+        let mut spans = spans.into_iter();
+        if let (Some(last), Some(first)) = (self.spans.last_mut(), spans.as_slice().first())
+            && last.start + last.len == first.start
+        {
+            last.len += first.len;
+            spans.next();
+        }
+        self.spans.extend(spans);
+    }
+
     /// Number of stored pixels.
     pub fn nnz(&self) -> usize {
         self.values.len()

@@ -629,3 +629,39 @@ fn bad_inputs_are_errors() {
         Err(RenderError::AdjointSize { .. })
     ));
 }
+
+/// Reusing buffers (`render_into`, `tangents_into`) gives what fresh calls give.
+#[test]
+fn reused_buffers_give_fresh_results() {
+    let a = bumpy_setup(false);
+    let b = bumpy_setup(true);
+    let renderer = Renderer::new(camera(160, 120, 220.0), RenderOptions::default());
+    let vt = vertex_tangents(&a.mesh);
+    let few = VertexTangents {
+        names: vt.names[..3].to_vec(),
+        tangents: vt.tangents[..3].to_vec(),
+    };
+    let mut render = renderer.render(&b.scene()).unwrap();
+    let mut out = TangentImages::default();
+    let all = ParameterSet {
+        vertex: Some(&vt),
+        lighting: true,
+        albedo: None,
+    };
+    renderer
+        .tangents_into(&b.scene(), &render, &all, &mut out)
+        .unwrap();
+    renderer.render_into(&a.scene(), &mut render).unwrap();
+    let fresh = renderer.render(&a.scene()).unwrap();
+    assert_eq!(render.image, fresh.image);
+    let params = ParameterSet {
+        vertex: Some(&few),
+        ..Default::default()
+    };
+    renderer
+        .tangents_into(&a.scene(), &render, &params, &mut out)
+        .unwrap();
+    let want = renderer.tangents(&a.scene(), &fresh, &params).unwrap();
+    assert_eq!(out.names, want.names);
+    assert_eq!(out.images, want.images);
+}

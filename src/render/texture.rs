@@ -36,6 +36,27 @@ impl Texture {
         })
     }
 
+    /// Bilinear sample at `uv`, clamped at the borders.
+    pub(crate) fn sample_colour(&self, uv: &Vector2<f64>) -> [f64; 3] {
+        let (w, h) = (self.width as f64, self.height as f64);
+        let s = uv.x * w - 0.5;
+        let t = (1.0 - uv.y) * h - 0.5;
+        let (s0, t0) = (s.floor(), t.floor());
+        let (fs, ft) = (s - s0, t - t0);
+        let x0 = s0.clamp(0.0, w - 1.0) as usize;
+        let x1 = (s0 + 1.0).clamp(0.0, w - 1.0) as usize;
+        let y0 = t0.clamp(0.0, h - 1.0) as usize;
+        let y1 = (t0 + 1.0).clamp(0.0, h - 1.0) as usize;
+        let row = self.width as usize;
+        let (c00, c10) = (self.texels[y0 * row + x0], self.texels[y0 * row + x1]);
+        let (c01, c11) = (self.texels[y1 * row + x0], self.texels[y1 * row + x1]);
+        std::array::from_fn(|ch| {
+            let top = c00[ch] + fs * (c10[ch] - c00[ch]);
+            let bottom = c01[ch] + fs * (c11[ch] - c01[ch]);
+            top + ft * (bottom - top)
+        })
+    }
+
     /// Bilinear sample at `uv`, clamped at the borders, with d colour / d uv (columns u, v).
     pub(crate) fn sample(&self, uv: &Vector2<f64>) -> ([f64; 3], [[f64; 2]; 3], Footprint) {
         let (w, h) = (self.width as f64, self.height as f64);
