@@ -21,12 +21,16 @@ pub enum Command {
     /// Inspect and validate camera calibrations.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// Dense optical flow between two images (OpenCV DIS).
+    Flow(flow::FlowArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
+        Command::Flow(a) => flow::run(a),
     }
 }
 
 mod calib;
+mod flow;

@@ -1,0 +1,71 @@
+//! `facesolve flow A B --out flow.exr --viz flow.png`: dense optical flow between two images.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+
+use facesolve::networks::crop::FloatImage;
+use facesolve::networks::flow::dis::{DisFlow, DisPreset};
+use facesolve::networks::flow::{OpticalFlow, viz};
+
+#[derive(Args)]
+pub struct FlowArgs {
+    /// First image (the flow says where its pixels went).
+    pub a: PathBuf,
+    /// Second image, same size.
+    pub b: PathBuf,
+    /// Two-channel float EXR (channels u, v in pixels).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Colour-coded PNG of the flow (Middlebury colour wheel).
+    #[arg(long)]
+    pub viz: Option<PathBuf>,
+    /// Flow magnitude that saturates the colour wheel; default: the largest in the field.
+    #[arg(long)]
+    pub viz_max: Option<f64>,
+    /// DIS quality preset.
+    #[arg(long, value_enum, default_value = "medium")]
+    pub preset: DisPreset,
+}
+
+pub fn read_rgb(path: &Path) -> anyhow::Result<FloatImage> {
+    let img = image::open(path)
+        .with_context(|| format!("cannot read image {}", path.display()))?
+        .to_rgb8();
+    Ok(FloatImage::from_rgb8(&img))
+}
+
+pub fn run(args: FlowArgs) -> anyhow::Result<()> {
+    let a = read_rgb(&args.a)?;
+    let b = read_rgb(&args.b)?;
+    let engine = DisFlow::new(args.preset)?;
+    let t = std::time::Instant::now();
+    let flow = engine
+        .flow(&a, &b)
+        .with_context(|| format!("flow from {} to {}", args.a.display(), args.b.display()))?;
+    tracing::info!(
+        "DIS {:?} flow {}x{} in {:.1} ms",
+        args.preset,
+        flow.width,
+        flow.height,
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    flow.write_exr(&args.out)?;
+    if let Some(v) = &args.viz {
+        viz::write_png(&flow, args.viz_max, v)?;
+    }
+    let n = flow.data.len().max(1) as f64;
+    let mean = flow.data.iter().fold([0.0f64; 2], |m, f| {
+        [m[0] + f[0] as f64 / n, m[1] + f[1] as f64 / n]
+    });
+    println!(
+        "{}: {}x{}, mean flow ({:.3}, {:.3}) px",
+        args.out.display(),
+        flow.width,
+        flow.height,
+        mean[0],
+        mean[1]
+    );
+    Ok(())
+}
