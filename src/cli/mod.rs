@@ -27,6 +27,8 @@ pub enum Command {
     /// Inspect a face rig and draw its shapes.
     #[command(subcommand)]
     Rig(rig::RigCommand),
+    /// Dense optical flow between two images (OpenCV DIS).
+    Flow(flow::FlowArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -34,9 +36,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Calib(c) => calib::run(c),
         Command::Bench(c) => bench::run(c),
         Command::Rig(c) => rig::run(c),
+        Command::Flow(a) => flow::run(a),
     }
 }
 
 mod bench;
 mod calib;
 mod rig;
+mod flow;
