@@ -8,6 +8,6 @@ pub mod bench;
 pub mod mesh;
 pub mod networks;
 pub mod progress;
-pub mod solver;
 pub mod render;
 pub mod rig;
+pub mod solver;

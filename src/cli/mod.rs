@@ -42,5 +42,5 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 mod bench;
 mod calib;
-mod rig;
 mod flow;
+mod rig;
