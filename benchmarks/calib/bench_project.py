@@ -48,13 +48,15 @@ def main():
             p = points(a.n, max_deg, rng)
             pts_path = os.path.join(tmp, "p.f64")
             p.astype("<f8").tofile(pts_path)
-            times = []
+            times, cpu = [], []
             for _ in range(a.runs):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 for i in range(0, a.n, a.chunk):
                     q, dq_dp, dq_di = mrcal.project(p[i:i + a.chunk], lm, intr, get_gradients=True)
                 times.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
             mrcal_s = float(np.median(times))
+            mrcal_cpu = float(np.median(cpu))
             q_ref = mrcal.project(p, lm, intr)
             out = {}
             for threads in sorted({1, a.threads}):
@@ -65,14 +67,23 @@ def main():
                 q = np.fromfile(q_path, dtype="<f8").reshape(-1, 2)
                 r["max_dq_vs_mrcal_px"] = float(np.abs(q - q_ref).max())
                 out[threads] = r
-            rows.append((key, lm, intr.size, mrcal_s, out))
-    print(f"| model | Nintrinsics | mrcal (1 thread, dense grad) s | Rust threads | Rust sparse grad s | ratio mrcal/Rust | Rust dense grad s | ratio | max abs q diff vs mrcal px |")
+            rows.append((key, lm, intr.size, mrcal_s, mrcal_cpu, out))
+    print("Wall time (what the shared machine gave us):\n")
+    print("| model | Nint | mrcal s | Rust threads | Rust sparse s | mrcal/Rust | Rust dense s | mrcal/Rust | max abs q diff vs mrcal px |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for key, lm, nint, mrcal_s, out in rows:
+    for key, lm, nint, mrcal_s, mrcal_cpu, out in rows:
         for threads, r in out.items():
             print(f"| {key} | {nint} | {mrcal_s:.3f} | {threads} | {r['sparse_median_s']:.3f} | "
                   f"{mrcal_s / r['sparse_median_s']:.1f}x | {r['dense_median_s']:.3f} | "
                   f"{mrcal_s / r['dense_median_s']:.1f}x | {r['max_dq_vs_mrcal_px']:.1e} |")
+    print("\nCPU time (the work, summed over threads):\n")
+    print("| model | mrcal CPU s | Rust threads | Rust sparse CPU s | mrcal/Rust | Rust dense CPU s | mrcal/Rust |")
+    print("|---|---|---|---|---|---|---|")
+    for key, lm, nint, mrcal_s, mrcal_cpu, out in rows:
+        for threads, r in out.items():
+            print(f"| {key} | {mrcal_cpu:.3f} | {threads} | {r['sparse_cpu_median_s']:.3f} | "
+                  f"{mrcal_cpu / r['sparse_cpu_median_s']:.1f}x | {r['dense_cpu_median_s']:.3f} | "
+                  f"{mrcal_cpu / r['dense_cpu_median_s']:.1f}x |")
     print(f"\n{a.n} points, chunks of {a.chunk}, medians of {a.runs} runs.")
 
 

@@ -4,8 +4,8 @@
 //! `bench_project MODEL POINTS_F64LE THREADS RUNS CHUNK OUT_Q_F64LE`
 //! POINTS is raw little-endian f64 (x y z per point). Points are processed in chunks of CHUNK
 //! (as the Python side does, so the dense gradient buffers stay in memory). Prints one JSON line:
-//! medians in seconds for the sparse gradient (what a solver consumes) and for the dense
-//! `2 x num_intrinsics` gradient mrcal returns. Writes the projected pixels to OUT for checking.
+//! medians in seconds (wall and CPU) for the sparse gradient (what a solver consumes) and for the
+//! dense `2 x num_intrinsics` gradient mrcal returns. Writes the projected pixels to OUT for checking.
 
 use std::path::Path;
 use std::time::Instant;
@@ -13,6 +13,20 @@ use std::time::Instant;
 use facesolve_calib::{SparseProjection, read_camera_file};
 use nalgebra::Vector3;
 use rayon::prelude::*;
+
+/// CPU time this process's threads have run, in seconds, from /proc/self/task/*/schedstat
+/// (nanosecond resolution). The machine is shared, so wall time mostly measures the scheduler;
+/// CPU time measures the work.
+fn cpu_seconds() -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return f64::NAN;
+    };
+    tasks
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .sum::<f64>()
+        * 1e-9
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -44,27 +58,58 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let nint = lens.num_intrinsics();
     const TASK: usize = 2048;
 
-    let mut sparse_out: Vec<SparseProjection> = Vec::with_capacity(chunk);
+    // Sparse: what a solver stores per point: q (2), dq_dp (6), the dense leading intrinsics'
+    // gradient (2 x n_head) and, for the spline, the patch origin and its n x n weights.
+    let probe = lens.project_sparse(intr, &pts[0]);
+    let n_head = probe.n_head;
+    let n_w = probe.spline.map_or(0, |s| s.n * s.n);
+    let per = 8 + 2 * n_head + n_w;
+    let mut sparse_buf = vec![0.0f64; per * chunk];
+    let mut patch_buf = vec![[0u32; 2]; chunk];
     let mut sparse_times = Vec::new();
+    let mut sparse_cpu = Vec::new();
     let mut q_all = vec![0.0f64; 2 * pts.len()];
     for _ in 0..runs {
         let t = Instant::now();
+        let c0 = cpu_seconds();
         for (c, qc) in pts.chunks(chunk).zip(q_all.chunks_mut(2 * chunk)) {
-            sparse_out.resize(c.len(), lens.project_sparse(intr, &c[0]));
+            let n = c.len();
             pool.install(|| {
                 c.par_chunks(TASK)
-                    .zip(sparse_out.par_chunks_mut(TASK))
-                    .for_each_init(Vec::new, |buf, (pc, oc)| {
-                        lens.project_sparse_batch(intr, pc, buf);
-                        oc.copy_from_slice(buf);
+                    .zip(sparse_buf[..per * n].par_chunks_mut(per * TASK))
+                    .zip(patch_buf[..n].par_chunks_mut(TASK))
+                    .for_each(|((pc, out), patch)| {
+                        for (i, p) in pc.iter().enumerate() {
+                            let s: SparseProjection = lens.project_sparse(intr, p);
+                            let o = &mut out[per * i..per * (i + 1)];
+                            o[0] = s.q.x;
+                            o[1] = s.q.y;
+                            for k in 0..2 {
+                                for j in 0..3 {
+                                    o[2 + 3 * k + j] = s.dq_dp[(k, j)];
+                                }
+                                o[8 + k * n_head..8 + (k + 1) * n_head]
+                                    .copy_from_slice(&s.dq_dhead[k][..n_head]);
+                            }
+                            if let Some(sp) = &s.spline {
+                                let w = &mut o[8 + 2 * n_head..];
+                                for jy in 0..sp.n {
+                                    for ix in 0..sp.n {
+                                        w[jy * sp.n + ix] = sp.wx[ix] * sp.wy[jy];
+                                    }
+                                }
+                                patch[i] = [sp.ix_start as u32, sp.iy_start as u32];
+                            }
+                        }
                     })
             });
-            for (o, s) in qc.chunks_exact_mut(2).zip(&sparse_out) {
-                o[0] = s.q.x;
-                o[1] = s.q.y;
+            for (o, s) in qc.chunks_exact_mut(2).zip(sparse_buf.chunks_exact(per)) {
+                o[0] = s[0];
+                o[1] = s[1];
             }
         }
         sparse_times.push(t.elapsed().as_secs_f64());
+        sparse_cpu.push(cpu_seconds() - c0);
     }
 
     // Dense: q (2), dq_dp (2x3) and dq_dintrinsics (2 x nint) per point, as mrcal returns them.
@@ -72,9 +117,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut dq_dp = vec![0.0f64; 6 * chunk];
     let mut dq_di = vec![0.0f64; 2 * nint * chunk];
     let mut dense_times = Vec::new();
+    let mut dense_cpu = Vec::new();
     let mut checksum = 0.0;
     for _ in 0..runs {
         let t = Instant::now();
+        let c0 = cpu_seconds();
         for c in pts.chunks(chunk) {
             let n = c.len();
             pool.install(|| {
@@ -82,9 +129,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .zip(q[..2 * n].par_chunks_mut(2 * TASK))
                     .zip(dq_dp[..6 * n].par_chunks_mut(6 * TASK))
                     .zip(dq_di[..2 * nint * n].par_chunks_mut(2 * nint * TASK))
-                    .for_each_init(Vec::new, |buf, (((pc, qc), jc), ic)| {
-                        lens.project_sparse_batch(intr, pc, buf);
-                        for (i, s) in buf.iter().enumerate() {
+                    .for_each(|(((pc, qc), jc), ic)| {
+                        for (i, p) in pc.iter().enumerate() {
+                            let s = lens.project_sparse(intr, p);
                             qc[2 * i] = s.q.x;
                             qc[2 * i + 1] = s.q.y;
                             for k in 0..2 {
@@ -107,14 +154,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             checksum += dq_di[..2 * nint * n].iter().sum::<f64>();
         }
         dense_times.push(t.elapsed().as_secs_f64());
+        dense_cpu.push(cpu_seconds() - c0);
     }
     let bytes: Vec<u8> = q_all.iter().flat_map(|v| v.to_le_bytes()).collect();
     std::fs::write(&args[6], bytes)?;
     println!(
-        "{{\"points\": {}, \"threads\": {threads}, \"runs\": {runs}, \"sparse_median_s\": {}, \"dense_median_s\": {}, \"dense_checksum\": {checksum}}}",
+        "{{\"points\": {}, \"threads\": {threads}, \"runs\": {runs}, \"sparse_median_s\": {}, \"dense_median_s\": {}, \"sparse_cpu_median_s\": {}, \"dense_cpu_median_s\": {}, \"dense_checksum\": {checksum}}}",
         pts.len(),
         median(sparse_times),
-        median(dense_times)
+        median(dense_times),
+        median(sparse_cpu),
+        median(dense_cpu)
     );
     Ok(())
 }

@@ -188,6 +188,7 @@ impl LensModel {
     /// Projects with the intrinsics gradient in sparse form (see [`SparseProjection`]).
     /// `intrinsics` must hold `num_intrinsics()` values (checked by `CameraModel::new`).
     /// A slice of the wrong length gives NaNs rather than a panic.
+    #[inline]
     pub fn project_sparse(&self, intrinsics: &[f64], p: &Vector3<f64>) -> SparseProjection {
         self.project_sparse_with(intrinsics, p, self.spline_spacing())
     }
@@ -217,6 +218,7 @@ impl LensModel {
         }
     }
 
+    #[inline]
     fn project_sparse_with(
         &self,
         intrinsics: &[f64],
@@ -325,6 +327,7 @@ impl LensModel {
     }
 }
 
+#[inline]
 fn pinhole_u_of_p(p: &Vector3<f64>) -> (Vector2<f64>, Matrix2x3<f64>) {
     let iz = 1.0 / p.z;
     let u = Vector2::new(p.x * iz, p.y * iz);

@@ -6,6 +6,7 @@
 use nalgebra::{Matrix2, Vector2};
 
 /// Returns `d(u)` and `dd/du`; reports `dd_k / d dist[j]` through `grad(k, j, value)`.
+#[inline]
 pub(super) fn distort(
     dist: &[f64],
     u: &Vector2<f64>,

@@ -47,6 +47,7 @@ impl SplineConfig {
 }
 
 /// Basis weights and their derivatives at offset `x` within a patch.
+#[inline]
 fn basis(order: u8, x: f64) -> ([f64; 4], [f64; 4]) {
     if order == 3 {
         let x2 = x * x;
@@ -77,6 +78,7 @@ fn basis(order: u8, x: f64) -> ([f64; 4], [f64; 4]) {
 }
 
 /// Patch start (first control point index) and offset within the patch along one axis.
+#[inline]
 fn locate(order: u8, i: f64, n: usize) -> (usize, f64) {
     // `as` saturates (NaN to 0), and the clamp keeps the patch inside the grid: outside it
     // mrcal extrapolates the edge polynomial.
@@ -90,6 +92,7 @@ fn locate(order: u8, i: f64, n: usize) -> (usize, f64) {
 
 /// `d(u) = u + δ(u)`, `dd/du`, and the control-point weights.
 /// `spu` is `cfg.segments_per_u()`, hoisted out of per-point loops by the caller.
+#[inline]
 pub(super) fn distort(
     cfg: &SplineConfig,
     spu: f64,

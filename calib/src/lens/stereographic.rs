@@ -5,6 +5,7 @@
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
 /// `u(p)` and `du/dp`.
+#[inline]
 pub(super) fn u_of_p(p: &Vector3<f64>) -> (Vector2<f64>, Matrix2x3<f64>) {
     let n = p.norm();
     let s = n + p.z;
