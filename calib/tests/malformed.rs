@@ -67,6 +67,16 @@ const CORPUS: &[(&str, usize, &str)] = &[
         "missing key 'imagersize': expected [width, height]",
     ),
     (
+        "missing_lensmodel.cameramodel",
+        1,
+        "missing key 'lensmodel': expected the lens model's name",
+    ),
+    (
+        "missing_camera_matrix.yml",
+        1,
+        "missing key 'camera_matrix': expected a 3x3 !!opencv-matrix",
+    ),
+    (
         "code.cameramodel",
         2,
         "got the name '__import__' (code is never evaluated)",
