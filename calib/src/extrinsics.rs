@@ -35,6 +35,41 @@ impl RigidTransform {
         [r.x, r.y, r.z, t.x, t.y, t.z]
     }
 
+    /// Like `to_rt`, but when a Rodrigues vector within 4 ulps (per component) of `to_rt`'s
+    /// makes `from_rt` rebuild this rotation bit for bit, returns that one: so a transform read
+    /// from a file and written back reads again as exactly the same transform. Costs up to 729
+    /// Rodrigues evaluations; meant for writers, not inner loops.
+    pub fn to_rt_exact(&self) -> [f64; 6] {
+        let rt = self.to_rt();
+        let target = self.rotation.matrix();
+        let rebuilds =
+            |r: &[f64; 3]| rotation_from_rodrigues(&Vector3::from(*r)).matrix() == target;
+        if rebuilds(&[rt[0], rt[1], rt[2]]) {
+            return rt;
+        }
+        let step = |x: f64, k: i64| {
+            let y = f64::from_bits((x.to_bits() as i64).wrapping_add(k) as u64);
+            // Stepping across zero or into NaN is not a neighbour.
+            (y.is_finite() && (y == 0.0 || x == 0.0 || y.signum() == x.signum())).then_some(y)
+        };
+        // Nearest candidates first.
+        let mut offsets: Vec<[i64; 3]> = (-4..=4)
+            .flat_map(|a| (-4..=4).flat_map(move |b| (-4..=4).map(move |c| [a, b, c])))
+            .collect();
+        offsets.sort_by_key(|o| o.iter().map(|v| v.abs()).sum::<i64>());
+        for o in offsets {
+            let (Some(a), Some(b), Some(c)) =
+                (step(rt[0], o[0]), step(rt[1], o[1]), step(rt[2], o[2]))
+            else {
+                continue;
+            };
+            if rebuilds(&[a, b, c]) {
+                return [a, b, c, rt[3], rt[4], rt[5]];
+            }
+        }
+        rt
+    }
+
     pub fn apply(&self, x: &Vector3<f64>) -> Vector3<f64> {
         self.rotation * x + self.translation
     }
@@ -144,5 +179,26 @@ mod tests {
                 assert!((back[i] - r[i]).abs() <= tol, "{r:?} -> {back:?}");
             }
         }
+    }
+
+    #[test]
+    fn exact_rt_rebuilds_the_same_rotation() {
+        let mut exact = 0;
+        let cases = [
+            [0.01, -0.02, 0.03],
+            [0.2, 0.1, -0.3],
+            [1.0, 2.0, -0.5],
+            [3.0, 0.1, -0.2],
+            [1e-9, 0.0, 2e-9],
+            [-0.7, 0.35, 0.123456789],
+        ];
+        for r in cases {
+            let t = RigidTransform::from_rt([r[0], r[1], r[2], 1.0, 2.0, 3.0]);
+            let back = RigidTransform::from_rt(t.to_rt_exact());
+            if back == t {
+                exact += 1;
+            }
+        }
+        assert_eq!(exact, cases.len());
     }
 }

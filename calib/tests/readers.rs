@@ -45,8 +45,8 @@ fn tmp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-/// read, write, read: the second read equals the first; intrinsics and everything else bit for
-/// bit, the Rodrigues vector to 4 ulps (it is stored as a rotation matrix in between).
+/// read, write, read: the second read equals the first bit for bit, extrinsics included (the
+/// writer picks the Rodrigues vector that rebuilds the same rotation, `to_rt_exact`).
 fn assert_round_trip(cam: &CameraModel, name: &str) {
     let path = tmp(name);
     write_cameramodel(&path, cam).unwrap();
@@ -60,15 +60,12 @@ fn assert_round_trip(cam: &CameraModel, name: &str) {
     assert_eq!(back.valid_intrinsics_region, cam.valid_intrinsics_region);
     assert_eq!(back.icam_intrinsics, cam.icam_intrinsics);
     assert_eq!(back.optimization_inputs, cam.optimization_inputs);
-    let (a, b) = (cam.rt_cam_ref.to_rt(), back.rt_cam_ref.to_rt());
-    for i in 0..6 {
-        assert!(
-            (a[i] - b[i]).abs() <= 4.0 * f64::EPSILON * a[i].abs().max(1.0),
-            "{name}: rt[{i}] {} vs {}",
-            a[i],
-            b[i]
-        );
-    }
+    assert_eq!(
+        back.rt_cam_ref, cam.rt_cam_ref,
+        "{name}: extrinsics not bit-exact"
+    );
+    // The whole camera, bit for bit.
+    assert_eq!(&back, cam);
 }
 
 #[test]

@@ -267,7 +267,7 @@ pub fn to_string(cam: &CameraModel) -> String {
     s.push_str("    # intrinsics are fx,fy,cx,cy,distortion0,distortion1,....\n    'intrinsics': ");
     push_numbers(&mut s, &cam.intrinsics);
     s.push_str(",\n\n    # extrinsics are rt_fromref\n    'extrinsics': ");
-    push_numbers(&mut s, &cam.rt_cam_ref.to_rt());
+    push_numbers(&mut s, &cam.rt_cam_ref.to_rt_exact());
     let _ = write!(
         s,
         ",\n\n    'imagersize': [ {}, {}, ],\n",
