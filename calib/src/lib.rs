@@ -14,6 +14,7 @@ pub mod lens;
 pub use camera::{CameraModel, PinholeCamera};
 pub use error::CalibError;
 pub use extrinsics::RigidTransform;
+pub use io::cameramodel::to_string as cameramodel_to_string;
 pub use io::{
     CameraFileFormat, parse_camera_str, parse_cameramodel_str, parse_opencv_str, read_camera_file,
     write_cameramodel,
