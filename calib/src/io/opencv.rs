@@ -276,6 +276,10 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
 // ---------------------------------------------------------------------------------------------
 // The YAML subset.
 
+/// FileStorage camera files nest two levels; deeper input is rejected rather than risking the
+/// stack.
+const MAX_YAML_DEPTH: usize = 32;
+
 struct Line<'a> {
     no: usize,
     indent: usize,
@@ -315,7 +319,7 @@ pub(super) fn parse_yaml_tree(ctx: &Ctx, text: &str) -> Result<Node, CalibError>
         });
     }
     let mut pos = 0;
-    let root = block_mapping(ctx, &lines, &mut pos, 0, 1)?;
+    let root = block_mapping(ctx, &lines, &mut pos, 0, 1, 0)?;
     if let Some(l) = lines.get(pos) {
         return Err(ctx.at(
             l.no,
@@ -348,7 +352,14 @@ fn block_mapping(
     pos: &mut usize,
     indent: usize,
     start_line: usize,
+    depth: usize,
 ) -> Result<Node, CalibError> {
+    if depth > MAX_YAML_DEPTH {
+        return Err(ctx.at(
+            start_line,
+            format!("mappings nested deeper than {MAX_YAML_DEPTH} levels"),
+        ));
+    }
     let mut items: Vec<(String, Node)> = Vec::new();
     while let Some(l) = lines.get(*pos) {
         if l.indent < indent {
@@ -389,7 +400,7 @@ fn block_mapping(
                 }
                 Some(n) if n.indent > indent => {
                     let child_indent = n.indent;
-                    block_mapping(ctx, lines, pos, child_indent, key_line)?
+                    block_mapping(ctx, lines, pos, child_indent, key_line, depth + 1)?
                 }
                 _ => Node {
                     line: key_line,
@@ -624,6 +635,15 @@ mod tests {
         let tree = parse_yaml_tree(&ctx(), text).unwrap();
         let names = tree.get("names").unwrap().value.as_seq().unwrap();
         assert_eq!(names[1].value, Value::Str("b".into()));
+    }
+
+    #[test]
+    fn deep_nesting_is_an_error_not_a_stack_overflow() {
+        let text: String = (0..1000)
+            .map(|i| format!("{}k:\n", " ".repeat(i)))
+            .collect();
+        let e = parse_yaml_tree(&ctx(), &text).unwrap_err();
+        assert!(e.to_string().contains("nested deeper than 32"), "{e}");
     }
 
     #[test]
