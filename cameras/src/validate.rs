@@ -625,8 +625,10 @@ fn draw_text(img: &mut image::RgbImage, x0: u32, y0: u32, text: &str, scale: u32
 fn tick_label(v: f64, vmax: f64) -> String {
     if vmax >= 100.0 {
         format!("{v:.0}")
-    } else if vmax >= 1.0 {
+    } else if vmax >= 10.0 {
         format!("{v:.1}")
+    } else if vmax >= 0.1 {
+        format!("{v:.2}")
     } else if vmax >= 0.01 {
         format!("{v:.3}")
     } else {

@@ -1,22 +1,431 @@
 //! `facesolve calib ...`: calibration validation in the spirit of mrcal's tools.
 
-use std::path::PathBuf;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
-use clap::Subcommand;
+use anyhow::{Context, bail};
+use clap::{Subcommand, ValueEnum};
+use facesolve_calib::{CameraModel, LensModel};
+use facesolve_cameras::validate::{self, DiffOptions};
+use nalgebra::{Vector2, Vector3};
 
 #[derive(Subcommand)]
 pub enum CalibCommand {
-    /// Summary of a camera file.
+    /// Summary of a camera file: lens model, intrinsics, extrinsics, field of view, and a PNG
+    /// of the distortion magnitude.
     Show {
         /// An mrcal .cameramodel or OpenCV camera file.
         camera: PathBuf,
+        /// Write a heat map of how far the lens moves each pixel from a pinhole's projection.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Top of the colour scale in pixels (default: the maximum).
+        #[arg(long)]
+        cbmax: Option<f64>,
     },
+    /// Projection difference between two calibrations of one camera, after fitting the
+    /// rotation their intrinsics imply (as mrcal-show-projection-diff).
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        /// Write a heat map of the difference.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Grid columns (rows follow the aspect ratio).
+        #[arg(long, default_value_t = 60)]
+        gridn: usize,
+        /// Compare points at this distance in metres instead of at infinity (then the fit is a
+        /// rotation and a translation).
+        #[arg(long)]
+        distance: Option<f64>,
+        /// Fit the implied transform on pixels within this radius of the focus centre.
+        /// Default min(width, height)/6 as mrcal; 0 uses the files' extrinsics instead of a
+        /// fit; "inf" the whole imager.
+        #[arg(long)]
+        focus_radius: Option<f64>,
+        /// Centre of the focus region, "X,Y" in pixels (default: the imager centre).
+        #[arg(long, value_parser = parse_pair)]
+        focus_center: Option<(f64, f64)>,
+        /// Top of the colour scale in pixels (default: the maximum).
+        #[arg(long)]
+        cbmax: Option<f64>,
+    },
+    /// Baseline, relative rotation and a rectification check of a stereo pair.
+    Stereo {
+        cam0: PathBuf,
+        cam1: PathBuf,
+        /// Number of 3-D test points seen by both cameras.
+        #[arg(long, default_value_t = 2000)]
+        points: usize,
+        /// Depth range of the test points in camera 0, "MIN,MAX" in metres.
+        #[arg(long, value_parser = parse_pair, default_value = "0.4,3.0")]
+        depth: (f64, f64),
+    },
+    /// Project 3-D points (CSV with header x,y,z) to pixels (CSV u,v on stdout).
+    Project {
+        camera: PathBuf,
+        #[arg(long)]
+        points: PathBuf,
+        /// Frame the points are given in.
+        #[arg(long, value_enum, default_value_t = Frame::Camera)]
+        frame: Frame,
+    },
+    /// Unproject pixels (CSV with header u,v) to unit vectors in the camera frame (CSV x,y,z).
+    Unproject {
+        camera: PathBuf,
+        #[arg(long)]
+        pixels: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum Frame {
+    Camera,
+    Reference,
+}
+
+fn parse_pair(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected two numbers 'A,B', got '{s}'"))?;
+    let p = |t: &str| {
+        t.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("'{t}' is not a number"))
+    };
+    Ok((p(a)?, p(b)?))
 }
 
 pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
     match cmd {
-        CalibCommand::Show { camera } => {
-            anyhow::bail!("{}: camera readers are not built yet", camera.display())
+        CalibCommand::Show { camera, out, cbmax } => {
+            let m = load_camera(&camera)?;
+            show(&camera, &m, out.as_deref(), cbmax)
+        }
+        CalibCommand::Diff {
+            a,
+            b,
+            out,
+            gridn,
+            distance,
+            focus_radius,
+            focus_center,
+            cbmax,
+        } => {
+            let (ma, mb) = (load_camera(&a)?, load_camera(&b)?);
+            let opts = DiffOptions {
+                gridn_width: gridn,
+                distance,
+                focus_center,
+                focus_radius,
+            };
+            diff(&a, &ma, &b, &mb, &opts, out.as_deref(), cbmax)
+        }
+        CalibCommand::Stereo {
+            cam0,
+            cam1,
+            points,
+            depth,
+        } => {
+            let (m0, m1) = (load_camera(&cam0)?, load_camera(&cam1)?);
+            stereo(&m0, &m1, points, depth)
+        }
+        CalibCommand::Project {
+            camera,
+            points,
+            frame,
+        } => {
+            let m = load_camera(&camera)?;
+            let pts = read_csv_vectors(&points, &["x", "y", "z"])?;
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            writeln!(out, "u,v")?;
+            let mut behind = 0usize;
+            for p in &pts {
+                let p = Vector3::new(p[0], p[1], p[2]);
+                let pc = if frame == Frame::Reference {
+                    m.rt_cam_ref.apply(&p)
+                } else {
+                    p
+                };
+                if pc.z <= 0.0 {
+                    behind += 1;
+                }
+                let q = m.project(&pc);
+                writeln!(out, "{:?},{:?}", q.x, q.y)?;
+            }
+            out.flush()?;
+            if behind > 0 {
+                tracing::warn!(
+                    "{}: {behind} point(s) are not in front of the camera (z <= 0); their pixels are not meaningful",
+                    points.display()
+                );
+            }
+            Ok(())
+        }
+        CalibCommand::Unproject { camera, pixels } => {
+            let m = load_camera(&camera)?;
+            let qs = read_csv_vectors(&pixels, &["u", "v"])?;
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            writeln!(out, "x,y,z")?;
+            let mut failed = 0usize;
+            for q in &qs {
+                let v = m.unproject(&Vector2::new(q[0], q[1]));
+                if !v.iter().all(|c| c.is_finite()) {
+                    failed += 1;
+                }
+                writeln!(out, "{:?},{:?},{:?}", v.x, v.y, v.z)?;
+            }
+            out.flush()?;
+            if failed > 0 {
+                tracing::warn!(
+                    "{}: {failed} pixel(s) could not be unprojected (NaN in the output)",
+                    pixels.display()
+                );
+            }
+            Ok(())
         }
     }
+}
+
+/// Reads an mrcal `.cameramodel` or OpenCV camera file; the error names the file.
+pub fn load_camera(path: &Path) -> anyhow::Result<CameraModel> {
+    // The reader's errors already name the file and line.
+    Ok(facesolve_calib::read_camera_file(path)?)
+}
+
+/// Reads a CSV file whose header is exactly `columns`, one row of finite numbers per line.
+fn read_csv_vectors(path: &Path, columns: &[&str]) -> anyhow::Result<Vec<Vec<f64>>> {
+    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .from_reader(file);
+    let want = columns.join(",");
+    let header = rdr
+        .headers()
+        .map_err(|e| anyhow::anyhow!("{}:1: {e}", path.display()))?
+        .clone();
+    if header.iter().collect::<Vec<_>>() != columns {
+        bail!(
+            "{}:1: expected the header '{want}', got '{}'",
+            path.display(),
+            header.iter().collect::<Vec<_>>().join(",")
+        );
+    }
+    let mut rows = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| {
+            let line = e.position().map(|p| p.line()).unwrap_or(0);
+            anyhow::anyhow!("{}:{line}: {e}", path.display())
+        })?;
+        let line = rec.position().map(|p| p.line()).unwrap_or(0);
+        if rec.len() == 1 && rec[0].is_empty() {
+            continue;
+        }
+        if rec.len() != columns.len() {
+            bail!(
+                "{}:{line}: expected {} values ({want}), got {}",
+                path.display(),
+                columns.len(),
+                rec.len()
+            );
+        }
+        let mut row = Vec::with_capacity(columns.len());
+        for (name, field) in columns.iter().zip(rec.iter()) {
+            let v: f64 = field.parse().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}:{line}: {name} = '{field}' is not a number",
+                    path.display()
+                )
+            })?;
+            if !v.is_finite() {
+                bail!(
+                    "{}:{line}: {name} = '{field}' is not finite",
+                    path.display()
+                );
+            }
+            row.push(v);
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+fn distortion_names(lens: &LensModel) -> Vec<String> {
+    const OPENCV: [&str; 12] = [
+        "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4",
+    ];
+    let n = lens.num_intrinsics() - 4;
+    match lens {
+        LensModel::OpenCv4 | LensModel::OpenCv5 | LensModel::OpenCv8 | LensModel::OpenCv12 => {
+            OPENCV[..n].iter().map(|s| s.to_string()).collect()
+        }
+        _ => (0..n).map(|i| format!("control[{i}]")).collect(),
+    }
+}
+
+pub fn show(
+    path: &Path,
+    m: &CameraModel,
+    out: Option<&Path>,
+    cbmax: Option<f64>,
+) -> anyhow::Result<()> {
+    println!("camera       {}", path.display());
+    println!("lens model   {}", m.lens.name());
+    println!("imager       {} x {} px", m.imager_size.0, m.imager_size.1);
+    let (fx, fy) = m.focal_lengths();
+    let (cx, cy) = m.principal_point();
+    println!("focal        fx {fx:.4}  fy {fy:.4} px");
+    println!("centre       cx {cx:.4}  cy {cy:.4} px");
+    let names = distortion_names(&m.lens);
+    if names.len() <= 12 {
+        for (n, v) in names.iter().zip(&m.intrinsics[4..]) {
+            println!("  {n:<10} {v:+.6e}");
+        }
+    } else {
+        let cp = &m.intrinsics[4..];
+        let amax = cp.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        println!(
+            "  {} spline control values, max |value| {amax:.4e}",
+            cp.len()
+        );
+    }
+    let rt = m.rt_cam_ref.to_rt();
+    println!(
+        "rt_cam_ref   r [{:+.6}, {:+.6}, {:+.6}]  t [{:+.6}, {:+.6}, {:+.6}] m",
+        rt[0], rt[1], rt[2], rt[3], rt[4], rt[5]
+    );
+    let centre = m.rt_cam_ref.inverse().translation;
+    println!(
+        "centre (ref) [{:+.6}, {:+.6}, {:+.6}] m, rotation {:.4} deg from the reference frame",
+        centre.x,
+        centre.y,
+        centre.z,
+        m.rt_cam_ref.rotation.angle().to_degrees()
+    );
+    let fov = validate::field_of_view(m).context("field of view")?;
+    println!(
+        "field of view horizontal {:.3} deg, vertical {:.3} deg, diagonal {:.3} deg",
+        fov.horizontal_deg, fov.vertical_deg, fov.diagonal_deg
+    );
+    let dist = validate::distortion_magnitude(m, 180);
+    println!(
+        "distortion   max {:.3} px, rms {:.3} px from a pinhole with the same fx fy cx cy",
+        dist.max(),
+        dist.rms()
+    );
+    if let Some(out) = out {
+        let vmax = validate::write_heatmap(&dist, cbmax, out)?;
+        println!(
+            "wrote        {} (distortion magnitude, 0 to {vmax:.3} px)",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+pub fn diff(
+    a_path: &Path,
+    a: &CameraModel,
+    b_path: &Path,
+    b: &CameraModel,
+    opts: &DiffOptions,
+    out: Option<&Path>,
+    cbmax: Option<f64>,
+) -> anyhow::Result<()> {
+    let d = validate::projection_diff(a, b, opts)
+        .with_context(|| format!("diff of {} and {}", a_path.display(), b_path.display()))?;
+    println!("A            {} ({})", a_path.display(), a.lens.name());
+    println!("B            {} ({})", b_path.display(), b.lens.name());
+    match opts.distance {
+        Some(dm) => println!("compared at  {dm} m"),
+        None => println!("compared at  infinity"),
+    }
+    if d.focus_radius == 0.0 {
+        println!("transform    from the files' extrinsics (no fit)");
+    } else {
+        println!(
+            "fitted on    {} grid points within {:.1} px of ({:.1}, {:.1})",
+            d.fit_points, d.focus_radius, d.focus_center.0, d.focus_center.1
+        );
+    }
+    let (axis, angle) = d
+        .implied
+        .rotation
+        .axis_angle()
+        .map(|(a, t)| (a.into_inner(), t))
+        .unwrap_or((Vector3::zeros(), 0.0));
+    println!(
+        "implied R    {:.6} deg about [{:+.4}, {:+.4}, {:+.4}], t [{:+.6}, {:+.6}, {:+.6}] m",
+        angle.to_degrees(),
+        axis.x,
+        axis.y,
+        axis.z,
+        d.implied.translation.x,
+        d.implied.translation.y,
+        d.implied.translation.z
+    );
+    let g = &d.difflen;
+    println!(
+        "difference   rms {:.4} px, max {:.4} px over {} of {} grid points ({} x {})",
+        g.rms(),
+        g.max(),
+        g.count_finite(),
+        g.values.len(),
+        g.nx,
+        g.ny
+    );
+    if let Some(out) = out {
+        let vmax = validate::write_heatmap(g, cbmax, out)?;
+        println!(
+            "wrote        {} (projection difference, 0 to {vmax:.3} px)",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+pub fn stereo(
+    m0: &CameraModel,
+    m1: &CameraModel,
+    points: usize,
+    depth: (f64, f64),
+) -> anyhow::Result<()> {
+    if !(depth.0 > 0.0 && depth.1 >= depth.0) {
+        bail!(
+            "--depth must be 0 < MIN <= MAX, got {},{}",
+            depth.0,
+            depth.1
+        );
+    }
+    let s = validate::stereo_check(m0, m1, points, depth)?;
+    println!("baseline     {:.6} m", s.baseline_m);
+    let c = s.camera1_center;
+    println!(
+        "cam1 centre  [{:+.6}, {:+.6}, {:+.6}] m in cam0's frame",
+        c.x, c.y, c.z
+    );
+    let a = s.rotation_axis;
+    println!(
+        "rotation     {:.4} deg about [{:+.4}, {:+.4}, {:+.4}] (cam0 to cam1)",
+        s.rotation_deg, a.x, a.y, a.z
+    );
+    println!(
+        "convergence  {:.4} deg between the optical axes",
+        s.convergence_deg
+    );
+    println!(
+        "rectified    f {:.2} px; disparity at 1 m {:.2} px",
+        s.rectified_focal_px,
+        s.rectified_focal_px * s.baseline_m
+    );
+    println!(
+        "rectification check: vertical disparity rms {:.3e} px, max {:.3e} px over {} points at {}-{} m",
+        s.vertical_rms_px, s.vertical_max_px, s.points, depth.0, depth.1
+    );
+    Ok(())
 }

@@ -24,14 +24,18 @@ pub enum Command {
     /// Benchmarks (results go to docs/benchmarks.md).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Run the main job on the embedded default (for now: validate the example stereo rig).
+    Demo(demo::DemoArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Demo(a) => demo::run(a),
     }
 }
 
 mod bench;
 mod calib;
+mod demo;
