@@ -191,8 +191,9 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
 
 /// Reads an mrcal `.cameramodel` or OpenCV camera file; the error names the file.
 pub fn load_camera(path: &Path) -> anyhow::Result<CameraModel> {
-    // The reader's errors already name the file and line.
-    Ok(facesolve_calib::read_camera_file(path)?)
+    // The reader's message already names the file (and line) and includes its cause; keeping
+    // only the message avoids printing the cause twice.
+    facesolve_calib::read_camera_file(path).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// Reads a CSV file whose header is exactly `columns`, one row of finite numbers per line.
