@@ -524,14 +524,68 @@ mod tests {
     fn checkerboard_round_trip_is_within_half_a_grey_level() {
         // Edges about 1.6 px wide, as a lens and sensor band-limit a real plate. (Hard-edged
         // squares alias: 1.9 grey levels mean with linear, 2.2 with cubic resampling.)
-        let cubic = checkerboard_round_trip(8.0, Interpolation::Cubic);
+        let model = opencv5();
+        let cubic = checkerboard_round_trip(&model, 8.0, Interpolation::Cubic, false);
         assert!(cubic < 0.5, "cubic: mean error {cubic}");
-        let linear = checkerboard_round_trip(8.0, Interpolation::Linear);
+        let linear = checkerboard_round_trip(&model, 8.0, Interpolation::Linear, false);
         assert!(linear < 0.75, "linear: mean error {linear}");
     }
 
-    fn checkerboard_round_trip(edge: f64, interp: Interpolation) -> f64 {
-        let model = opencv5();
+    #[test]
+    fn opencv8_plate_distorted_by_calib_undistorts_through_opencv() {
+        // The example rig's lens scaled to 480x360: calib's unprojection renders the distorted
+        // plate, OpenCV's maps undistort it; the two implementations must agree.
+        let model = CameraModel::new(
+            LensModel::OpenCv8,
+            vec![
+                603.5, 603.1, 240.9, 178.7, -0.142, 0.081, 0.00041, -0.00027, -0.0125, 0.0018,
+                0.0011, 0.0004,
+            ],
+            RigidTransform::identity(),
+            (480, 360),
+        )
+        .unwrap();
+        let mean = checkerboard_round_trip(&model, 8.0, Interpolation::Cubic, true);
+        assert!(mean < 0.5, "mean error {mean}");
+    }
+
+    #[test]
+    fn stereographic_and_splined_maps_invert_calib_unprojection() {
+        let fixtures = concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/fixtures");
+        for name in ["stereographic", "splined2", "splined3"] {
+            let path = std::path::Path::new(fixtures).join(format!("{name}.cameramodel"));
+            let model = facesolve_calib::read_camera_file(&path).unwrap();
+            let und = Undistorter::new(&model, FovPolicy::KeepFocal, None).unwrap();
+            let (w, h) = (und.target.width, und.target.height);
+            let mut checked = 0;
+            for (x, y) in [
+                (w / 2, h / 2),
+                (w / 4, h / 3),
+                (3 * w / 4, 2 * h / 3),
+                (w / 8, h / 8),
+            ] {
+                let s = und.source_pixel(x, y).unwrap();
+                if !(s.x >= 0.0 && s.y >= 0.0 && s.x < w as f64 && s.y < h as f64) {
+                    continue;
+                }
+                let back = undistort_pixels(&model, &und.target, &[s]).unwrap()[0];
+                // f32 maps: ~1e-4 px.
+                assert!(
+                    (back - Vector2::new(x as f64, y as f64)).norm() < 2e-3,
+                    "{name}: {back}"
+                );
+                checked += 1;
+            }
+            assert!(checked >= 3, "{name}");
+        }
+    }
+
+    fn checkerboard_round_trip(
+        model: &CameraModel,
+        edge: f64,
+        interp: Interpolation,
+        render_with_calib: bool,
+    ) -> f64 {
         let (w, h) = model.imager_size;
         // The distorted plate: every sub-sample of every pixel unprojected through OpenCV.
         let off = sub_offsets();
@@ -545,7 +599,11 @@ mod tests {
                 }
             }
         }
-        let rays = unproject_pixels(&model, &subs).unwrap();
+        let rays = if render_with_calib {
+            subs.par_iter().map(|q| model.unproject(q)).collect()
+        } else {
+            unproject_pixels(model, &subs).unwrap()
+        };
         let distorted: Vec<u8> = rays
             .chunks(SS * SS)
             .map(|c| {
@@ -559,7 +617,7 @@ mod tests {
             .collect();
         let plate = Plate::new(w, h, 1, ColorEncoding::Linear, PlateData::U8(distorted)).unwrap();
 
-        let mut und = Undistorter::new(&model, FovPolicy::CropValid, None).unwrap();
+        let mut und = Undistorter::new(model, FovPolicy::CropValid, None).unwrap();
         und.interpolation = interp;
         let out = und.apply(&plate).unwrap();
         let PlateData::U8(got) = &out.data else {
