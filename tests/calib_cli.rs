@@ -372,3 +372,41 @@ fn unproject_of_the_principal_point_is_the_axis() {
     let v = Vector3::new(xyz[0][0], xyz[0][1], xyz[0][2]);
     assert!((v - Vector3::z()).norm() < 1e-12, "{v}");
 }
+
+#[test]
+fn every_malformed_camera_file_fails_cleanly_in_every_command() {
+    let corpus = Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/tests/malformed");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&corpus)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(files.len() >= 10, "corpus at {}", corpus.display());
+    let good = cam("cam0");
+    let dir = tmpdir("malformed");
+    let pts = dir.join("p.csv");
+    std::fs::write(&pts, "x,y,z\n0,0,1\n").unwrap();
+    for f in &files {
+        let name = f.file_name().unwrap().to_str().unwrap();
+        let fs = f.to_str().unwrap();
+        for args in [
+            vec!["calib", "show", fs],
+            vec!["calib", "diff", good.to_str().unwrap(), fs],
+            vec!["calib", "stereo", fs, good.to_str().unwrap()],
+            vec!["calib", "project", fs, "--points", pts.to_str().unwrap()],
+        ] {
+            let err = fails(&args);
+            assert!(
+                err.contains(name),
+                "{args:?}: message does not name the file: {err}"
+            );
+        }
+    }
+}
+
+#[test]
+fn opencv_camera_files_work_too() {
+    let yml = Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/fixtures/opencv8_opencv.yml");
+    let out = ok(&["calib", "show", yml.to_str().unwrap()]);
+    assert!(out.contains("LENSMODEL_OPENCV8"), "{out}");
+}
