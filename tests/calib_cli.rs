@@ -410,3 +410,64 @@ fn opencv_camera_files_work_too() {
     let out = ok(&["calib", "show", yml.to_str().unwrap()]);
     assert!(out.contains("LENSMODEL_OPENCV8"), "{out}");
 }
+
+#[test]
+fn undistort_writes_plates_of_the_same_type_and_the_pinhole_camera() {
+    use facesolve::cameras::{ColorEncoding, Plate, PlateData, SampleType};
+    let dir = tmpdir("undistort");
+    let c0 = cam("cam0");
+    // A 16-bit grey gradient plate and a half-float EXR plate of cam0's size.
+    let (w, h) = (720u32, 540u32);
+    let g16: Vec<u16> = (0..w * h).map(|i| (20000 + (i % w) * 50) as u16).collect();
+    let p16 = Plate::new(w, h, 1, ColorEncoding::Srgb, PlateData::U16(g16)).unwrap();
+    let png = dir.join("plate.0001.png");
+    p16.write(&png).unwrap();
+    let exr = dir.join("plate.0001.exr");
+    p16.convert(SampleType::F16, ColorEncoding::Linear)
+        .unwrap()
+        .write(&exr)
+        .unwrap();
+    let out_dir = dir.join("und");
+    let pin = dir.join("pinhole.cameramodel");
+    let out = ok(&[
+        "calib",
+        "undistort",
+        c0.to_str().unwrap(),
+        png.to_str().unwrap(),
+        exr.to_str().unwrap(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+        "--fov",
+        "crop-valid",
+        "--camera-out",
+        pin.to_str().unwrap(),
+    ]);
+    assert!(out.contains("wrote        2 plate(s)"), "{out}");
+    let a = Plate::read(&out_dir.join("plate.0001.png")).unwrap();
+    assert_eq!(
+        (a.sample_type(), a.width, a.height),
+        (SampleType::U16, w, h)
+    );
+    let b = Plate::read(&out_dir.join("plate.0001.exr")).unwrap();
+    assert_eq!(b.sample_type(), SampleType::F16);
+    let pm = calib::read_camera_file(&pin).unwrap();
+    assert_eq!(pm.lens.name(), "LENSMODEL_PINHOLE");
+    // This barrel lens sees more than its pinhole at the same focal length, so even the
+    // crop-valid camera has a shorter focal length.
+    assert!(pm.intrinsics[0] < 905.2);
+    // Crop-valid leaves no black: every output pixel samples inside the plate.
+    let PlateData::U16(d) = &a.data else { panic!() };
+    let min = d.iter().copied().min().unwrap();
+    assert!(min > 10000, "darkest output pixel {min}");
+
+    let missing = dir.join("plate.0002.png");
+    let err = fails(&[
+        "calib",
+        "undistort",
+        c0.to_str().unwrap(),
+        missing.to_str().unwrap(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(err.contains("plate.0002.png"), "{err}");
+}

@@ -9,6 +9,14 @@ use facesolve_calib::{CameraModel, LensModel};
 use facesolve_cameras::validate::{self, DiffOptions};
 use nalgebra::{Vector2, Vector3};
 
+/// `println!` that returns an error instead of panicking when stdout is closed (`| head`).
+macro_rules! say {
+    ($($t:tt)*) => {
+        writeln!(std::io::stdout(), $($t)*)?
+    };
+}
+pub(crate) use say;
+
 #[derive(Subcommand)]
 pub enum CalibCommand {
     /// Summary of a camera file: lens model, intrinsics, extrinsics, field of view, and a PNG
@@ -76,6 +84,29 @@ pub enum CalibCommand {
         #[arg(long)]
         pixels: PathBuf,
     },
+    /// Undistort plates to a pinhole camera (docs/conventions.md, "Undistortion"), keeping
+    /// their bit depth. Writes each plate into OUT_DIR under its own name.
+    Undistort {
+        camera: PathBuf,
+        /// PNG, JPEG, TIFF or OpenEXR plates of this camera.
+        #[arg(required = true)]
+        plates: Vec<PathBuf>,
+        #[arg(long)]
+        out_dir: PathBuf,
+        /// Field of view of the undistorted camera.
+        #[arg(long, value_enum, default_value_t = Fov::KeepFocal)]
+        fov: Fov,
+        /// Also write the undistorted pinhole camera as an mrcal .cameramodel.
+        #[arg(long)]
+        camera_out: Option<PathBuf>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum Fov {
+    KeepFocal,
+    FitAll,
+    CropValid,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -162,6 +193,16 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
                 );
             }
             Ok(())
+        }
+        CalibCommand::Undistort {
+            camera,
+            plates,
+            out_dir,
+            fov,
+            camera_out,
+        } => {
+            let m = load_camera(&camera)?;
+            undistort(&m, &plates, &out_dir, fov, camera_out.as_deref())
         }
         CalibCommand::Unproject { camera, pixels } => {
             let m = load_camera(&camera)?;
@@ -275,33 +316,38 @@ pub fn show(
     out: Option<&Path>,
     cbmax: Option<f64>,
 ) -> anyhow::Result<()> {
-    println!("camera       {}", path.display());
-    println!("lens model   {}", m.lens.name());
-    println!("imager       {} x {} px", m.imager_size.0, m.imager_size.1);
+    say!("camera       {}", path.display());
+    say!("lens model   {}", m.lens.name());
+    say!("imager       {} x {} px", m.imager_size.0, m.imager_size.1);
     let (fx, fy) = m.focal_lengths();
     let (cx, cy) = m.principal_point();
-    println!("focal        fx {fx:.4}  fy {fy:.4} px");
-    println!("centre       cx {cx:.4}  cy {cy:.4} px");
+    say!("focal        fx {fx:.4}  fy {fy:.4} px");
+    say!("centre       cx {cx:.4}  cy {cy:.4} px");
     let names = distortion_names(&m.lens);
     if names.len() <= 12 {
         for (n, v) in names.iter().zip(&m.intrinsics[4..]) {
-            println!("  {n:<10} {v:+.6e}");
+            say!("  {n:<10} {v:+.6e}");
         }
     } else {
         let cp = &m.intrinsics[4..];
         let amax = cp.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        println!(
+        say!(
             "  {} spline control values, max |value| {amax:.4e}",
             cp.len()
         );
     }
     let rt = m.rt_cam_ref.to_rt();
-    println!(
+    say!(
         "rt_cam_ref   r [{:+.6}, {:+.6}, {:+.6}]  t [{:+.6}, {:+.6}, {:+.6}] m",
-        rt[0], rt[1], rt[2], rt[3], rt[4], rt[5]
+        rt[0],
+        rt[1],
+        rt[2],
+        rt[3],
+        rt[4],
+        rt[5]
     );
     let centre = m.rt_cam_ref.inverse().translation;
-    println!(
+    say!(
         "centre (ref) [{:+.6}, {:+.6}, {:+.6}] m, rotation {:.4} deg from the reference frame",
         centre.x,
         centre.y,
@@ -309,19 +355,21 @@ pub fn show(
         m.rt_cam_ref.rotation.angle().to_degrees()
     );
     let fov = validate::field_of_view(m).context("field of view")?;
-    println!(
+    say!(
         "field of view horizontal {:.3} deg, vertical {:.3} deg, diagonal {:.3} deg",
-        fov.horizontal_deg, fov.vertical_deg, fov.diagonal_deg
+        fov.horizontal_deg,
+        fov.vertical_deg,
+        fov.diagonal_deg
     );
     let dist = validate::distortion_magnitude(m, 180);
-    println!(
+    say!(
         "distortion   max {:.3} px, rms {:.3} px from a pinhole with the same fx fy cx cy",
         dist.max(),
         dist.rms()
     );
     if let Some(out) = out {
         let vmax = validate::write_heatmap(&dist, cbmax, out)?;
-        println!(
+        say!(
             "wrote        {} (distortion magnitude, 0 to {vmax:.3} px)",
             out.display()
         );
@@ -340,18 +388,21 @@ pub fn diff(
 ) -> anyhow::Result<()> {
     let d = validate::projection_diff(a, b, opts)
         .with_context(|| format!("diff of {} and {}", a_path.display(), b_path.display()))?;
-    println!("A            {} ({})", a_path.display(), a.lens.name());
-    println!("B            {} ({})", b_path.display(), b.lens.name());
+    say!("A            {} ({})", a_path.display(), a.lens.name());
+    say!("B            {} ({})", b_path.display(), b.lens.name());
     match opts.distance {
-        Some(dm) => println!("compared at  {dm} m"),
-        None => println!("compared at  infinity"),
+        Some(dm) => say!("compared at  {dm} m"),
+        None => say!("compared at  infinity"),
     }
     if d.focus_radius == 0.0 {
-        println!("transform    from the files' extrinsics (no fit)");
+        say!("transform    from the files' extrinsics (no fit)");
     } else {
-        println!(
+        say!(
             "fitted on    {} grid points within {:.1} px of ({:.1}, {:.1})",
-            d.fit_points, d.focus_radius, d.focus_center.0, d.focus_center.1
+            d.fit_points,
+            d.focus_radius,
+            d.focus_center.0,
+            d.focus_center.1
         );
     }
     let (axis, angle) = d
@@ -360,7 +411,7 @@ pub fn diff(
         .axis_angle()
         .map(|(a, t)| (a.into_inner(), t))
         .unwrap_or((Vector3::zeros(), 0.0));
-    println!(
+    say!(
         "implied R    {:.6} deg about [{:+.4}, {:+.4}, {:+.4}], t [{:+.6}, {:+.6}, {:+.6}] m",
         angle.to_degrees(),
         axis.x,
@@ -371,7 +422,7 @@ pub fn diff(
         d.implied.translation.z
     );
     let g = &d.difflen;
-    println!(
+    say!(
         "difference   rms {:.4} px, max {:.4} px over {} of {} grid points ({} x {})",
         g.rms(),
         g.max(),
@@ -382,7 +433,7 @@ pub fn diff(
     );
     if let Some(out) = out {
         let vmax = validate::write_heatmap(g, cbmax, out)?;
-        println!(
+        say!(
             "wrote        {} (projection difference, 0 to {vmax:.3} px)",
             out.display()
         );
@@ -404,29 +455,93 @@ pub fn stereo(
         );
     }
     let s = validate::stereo_check(m0, m1, points, depth)?;
-    println!("baseline     {:.6} m", s.baseline_m);
+    say!("baseline     {:.6} m", s.baseline_m);
     let c = s.camera1_center;
-    println!(
+    say!(
         "cam1 centre  [{:+.6}, {:+.6}, {:+.6}] m in cam0's frame",
-        c.x, c.y, c.z
+        c.x,
+        c.y,
+        c.z
     );
     let a = s.rotation_axis;
-    println!(
+    say!(
         "rotation     {:.4} deg about [{:+.4}, {:+.4}, {:+.4}] (cam0 to cam1)",
-        s.rotation_deg, a.x, a.y, a.z
+        s.rotation_deg,
+        a.x,
+        a.y,
+        a.z
     );
-    println!(
+    say!(
         "convergence  {:.4} deg between the optical axes",
         s.convergence_deg
     );
-    println!(
+    say!(
         "rectified    f {:.2} px; disparity at 1 m {:.2} px",
         s.rectified_focal_px,
         s.rectified_focal_px * s.baseline_m
     );
-    println!(
+    say!(
         "rectification check: vertical disparity rms {:.3e} px, max {:.3e} px over {} points at {}-{} m",
-        s.vertical_rms_px, s.vertical_max_px, s.points, depth.0, depth.1
+        s.vertical_rms_px,
+        s.vertical_max_px,
+        s.points,
+        depth.0,
+        depth.1
+    );
+    Ok(())
+}
+
+fn undistort(
+    m: &CameraModel,
+    plates: &[PathBuf],
+    out_dir: &Path,
+    fov: Fov,
+    camera_out: Option<&Path>,
+) -> anyhow::Result<()> {
+    use facesolve_cameras::{FovPolicy, Plate, Undistorter};
+    let policy = match fov {
+        Fov::KeepFocal => FovPolicy::KeepFocal,
+        Fov::FitAll => FovPolicy::FitAll,
+        Fov::CropValid => FovPolicy::CropValid,
+    };
+    let und = Undistorter::new(m, policy, None)?;
+    let t = und.target;
+    say!(
+        "pinhole      fx {:.6} fy {:.6} cx {:.6} cy {:.6}, {} x {} px",
+        t.fx,
+        t.fy,
+        t.cx,
+        t.cy,
+        t.width,
+        t.height
+    );
+    if let Some(p) = camera_out {
+        facesolve_calib::write_cameramodel(p, &t.to_camera_model())
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        say!("wrote        {}", p.display());
+    }
+    std::fs::create_dir_all(out_dir).with_context(|| format!("{}", out_dir.display()))?;
+    let bar = facesolve::progress::bar(plates.len() as u64, "undistort");
+    for p in plates {
+        let plate = Plate::read(p)?;
+        let out = und
+            .apply(&plate)
+            .with_context(|| format!("{}", p.display()))?;
+        let name = p
+            .file_name()
+            .with_context(|| format!("{}: not a file name", p.display()))?;
+        let dst = out_dir.join(name);
+        if dst.canonicalize().ok() == p.canonicalize().ok() && dst.exists() {
+            bail!("{}: refusing to overwrite the input plate", dst.display());
+        }
+        out.write(&dst)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    say!(
+        "wrote        {} plate(s) into {}",
+        plates.len(),
+        out_dir.display()
     );
     Ok(())
 }

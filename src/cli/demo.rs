@@ -7,7 +7,9 @@ use anyhow::Context;
 use facesolve_cameras::example_rig::STEREO_WITNESS;
 use facesolve_cameras::validate::DiffOptions;
 
-use super::calib;
+use std::io::Write;
+
+use super::calib::{self, say};
 
 #[derive(clap::Args)]
 pub struct DemoArgs {
@@ -28,21 +30,21 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         written.push(path);
     }
     for (path, m) in &models {
-        println!("== facesolve calib show {} --out ...", path.display());
+        say!("== facesolve calib show {} --out ...", path.display());
         let png = png_next_to(dir, "distortion", path);
         calib::show(path, m, Some(&png), None)?;
         written.push(png);
-        println!();
+        say!();
     }
     let (p0, m0) = &models[0];
     let (p1, m1) = &models[1];
-    println!(
+    say!(
         "== facesolve calib stereo {} {}",
         p0.display(),
         p1.display()
     );
     calib::stereo(m0, m1, 2000, (0.4, 3.0))?;
-    println!();
+    say!();
 
     // A recalibration of cam0 that drifted a little: focal +0.1%, k1 +0.004, centre +0.6 px.
     let mut drift = m0.clone();
@@ -55,7 +57,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .with_context(|| format!("{}", drift_path.display()))?;
     let drift = calib::load_camera(&drift_path)?;
     written.push(drift_path.clone());
-    println!(
+    say!(
         "== facesolve calib diff {} {} --out ...",
         p0.display(),
         drift_path.display()
@@ -71,11 +73,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         None,
     )?;
     written.push(png);
-    println!();
+    say!();
 
-    println!("wrote:");
+    say!("wrote:");
     for p in &written {
-        println!("  {}", p.display());
+        say!("  {}", p.display());
     }
     Ok(())
 }
