@@ -29,6 +29,8 @@ pub enum Command {
     Rig(rig::RigCommand),
     /// Dense optical flow between two images (OpenCV DIS).
     Flow(flow::FlowArgs),
+    /// Run the main job on the embedded default (for now: validate the example stereo rig).
+    Demo(demo::DemoArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -37,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(c) => bench::run(c),
         Command::Rig(c) => rig::run(c),
         Command::Flow(a) => flow::run(a),
+        Command::Demo(a) => demo::run(a),
     }
 }
 
@@ -44,3 +47,4 @@ mod bench;
 mod calib;
 mod flow;
 mod rig;
+mod demo;
