@@ -10,11 +10,24 @@ use serde::Serialize;
 use crate::solver::nist::{NistProblem, lre};
 use crate::solver::{DoglegType, LinearSolverType, SolverOptions, Summary};
 
-/// The settings used for every NIST problem (no per-problem tuning): tolerances at the limit
-/// of double precision and a generous iteration cap, Jacobi scaling on.
+/// The settings used for every NIST problem (the same for all 27, no per-problem tuning):
+/// tolerances at the limit of double precision, a generous iteration cap, Jacobi scaling on,
+/// a moderate initial radius, Moré's monotone scaling and the pure Gauss-Newton step while
+/// JᵀJ factorises. `ceres_default_nist_options` is the same with Ceres's trust-region
+/// defaults, for comparison.
 pub fn nist_options() -> SolverOptions {
     SolverOptions {
-        max_iterations: 2000,
+        initial_trust_region_radius: 100.0,
+        monotone_scaling: true,
+        min_regularization: 0.0,
+        ..ceres_default_nist_options()
+    }
+}
+
+/// Tight tolerances, otherwise Ceres's defaults (radius 1e4, μ ≥ 1e-8, per-iteration D).
+pub fn ceres_default_nist_options() -> SolverOptions {
+    SolverOptions {
+        max_iterations: 3000,
         function_tolerance: 1e-15,
         gradient_tolerance: 1e-20,
         parameter_tolerance: 1e-15,
@@ -36,12 +49,17 @@ pub fn peer_options() -> SolverOptions {
 #[derive(Clone, Debug, Serialize)]
 pub struct NistResult {
     pub problem: String,
+    pub settings: String,
     pub difficulty: String,
     pub start: usize,
     pub dogleg: String,
     /// Correct significant digits: the minimum LRE over the parameters.
     pub lre_parameters: f64,
     pub lre_each: Vec<f64>,
+    pub parameters: Vec<f64>,
+    pub certified: Vec<f64>,
+    /// Σ r² at the file's certified parameters: a check of the file itself.
+    pub rss_at_certified: f64,
     pub lre_rss: f64,
     pub iterations: usize,
     pub successful_steps: usize,
@@ -51,7 +69,12 @@ pub struct NistResult {
     pub seconds: f64,
 }
 
-pub fn run_nist(problem: &NistProblem, start: usize, options: &SolverOptions) -> NistResult {
+pub fn run_nist(
+    problem: &NistProblem,
+    start: usize,
+    options: &SolverOptions,
+    settings: &str,
+) -> NistResult {
     let (mut p, b) = problem.build(&problem.starts[start - 1]);
     let t = Instant::now();
     let outcome = p.solve(options);
@@ -74,6 +97,10 @@ pub fn run_nist(problem: &NistProblem, start: usize, options: &SolverOptions) ->
     };
     NistResult {
         problem: problem.name.clone(),
+        settings: settings.to_string(),
+        parameters: params.clone(),
+        certified: problem.certified.clone(),
+        rss_at_certified: problem.rss(&problem.certified),
         difficulty: problem.difficulty.clone(),
         start,
         dogleg: format!("{:?}", options.dogleg_type),

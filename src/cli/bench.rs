@@ -15,7 +15,8 @@ use facesolve::solver::{DoglegType, LinearSolverType, SolverOptions};
 pub enum BenchCommand {
     /// The dogleg solver: NIST StRD accuracy, chain scaling, Ceres on the same problems.
     Solver {
-        /// Directory of NIST StRD nonlinear regression .dat files.
+        /// Directory of NIST StRD nonlinear regression .dat files [default: ../shared/data/nist
+        /// beside the repository].
         #[arg(long)]
         nist_dir: Option<PathBuf>,
         /// Write all results as JSON here.
@@ -54,9 +55,10 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
             work_dir,
             skip_nist,
         } => {
-            let nist_dir = nist_dir.unwrap_or_else(|| {
-                PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nist")
-            });
+            let nist_dir = match nist_dir {
+                Some(d) => d,
+                None => default_nist_dir()?,
+            };
             let ceres = ceres.or_else(|| {
                 let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
                     .join("benchmarks/ceres/build/ceres_harness");
@@ -97,6 +99,26 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     }
 }
 
+/// `../shared/data/nist` beside the repository; from a worktree under `wt/`, one level up.
+fn default_nist_dir() -> anyhow::Result<PathBuf> {
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let candidates = [
+        repo.join("../shared/data/nist"),
+        repo.join("../../shared/data/nist"),
+    ];
+    candidates
+        .iter()
+        .find(|p| p.is_dir())
+        .cloned()
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "no NIST data directory at {} or {}; pass --nist-dir",
+                candidates[0].display(),
+                candidates[1].display()
+            )
+        })
+}
+
 fn machine() -> String {
     format!(
         "{} logical cores, rayon threads {}",
@@ -109,20 +131,30 @@ fn machine() -> String {
 
 fn bench_nist(dir: &Path) -> anyhow::Result<serde_json::Value> {
     let problems = sb::load_nist_dir(dir)?;
-    let pb = facesolve::progress::bar((problems.len() * 4) as u64, "NIST");
+    let configs = [
+        ("nist", DoglegType::Traditional, sb::nist_options()),
+        ("nist", DoglegType::Subspace, sb::nist_options()),
+        (
+            "ceres_defaults",
+            DoglegType::Traditional,
+            sb::ceres_default_nist_options(),
+        ),
+    ];
+    let pb = facesolve::progress::bar((problems.len() * 2 * configs.len()) as u64, "NIST");
     let mut results = Vec::new();
     for p in &problems {
-        for dogleg_type in [DoglegType::Traditional, DoglegType::Subspace] {
+        for (name, dogleg_type, options) in &configs {
             let options = SolverOptions {
-                dogleg_type,
-                ..sb::nist_options()
+                dogleg_type: *dogleg_type,
+                ..options.clone()
             };
             for start in [1, 2] {
-                let r = sb::run_nist(p, start, &options);
+                let r = sb::run_nist(p, start, &options, name);
                 tracing::info!(
-                    "{:<10} start {} {:<11}: {:.1} digits (rss {:.1}), {} iterations",
+                    "{:<10} start {} {:<14} {:<11}: {:.1} digits (rss {:.1}), {} iterations",
                     r.problem,
                     start,
+                    name,
                     r.dogleg,
                     r.lre_parameters,
                     r.lre_rss,
@@ -139,14 +171,17 @@ fn bench_nist(dir: &Path) -> anyhow::Result<serde_json::Value> {
         .filter(|r| r.lre_parameters < 6.0)
         .map(|r| {
             format!(
-                "{} start {} ({}): {:.1}",
-                r.problem, r.start, r.dogleg, r.lre_parameters
+                "{} start {} ({} {}): {:.1}",
+                r.problem, r.start, r.settings, r.dogleg, r.lre_parameters
             )
         })
         .collect();
-    Ok(
-        json!({ "options": format!("{:?}", sb::nist_options()), "results": results, "below_6_digits": failures }),
-    )
+    Ok(json!({
+        "options": format!("{:?}", sb::nist_options()),
+        "ceres_default_options": format!("{:?}", sb::ceres_default_nist_options()),
+        "results": results,
+        "below_6_digits": failures,
+    }))
 }
 
 fn write_file(

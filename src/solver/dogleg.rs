@@ -22,7 +22,8 @@ use super::problem::Problem;
 use super::sparse::Layout;
 use super::summary::{IterationSummary, Summary, TerminationType};
 
-const MIN_MU: f64 = 1e-8;
+/// The first non-zero regularisation tried when the factorisation fails at a smaller one.
+const FIRST_MU: f64 = 1e-8;
 const MAX_MU: f64 = 1.0;
 const MU_INCREASE: f64 = 10.0;
 
@@ -58,6 +59,13 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 fn norm(a: &[f64]) -> f64 {
     dot(a, a).sqrt()
+}
+
+/// Scalings that persist across linearisations.
+#[derive(Default)]
+struct Scaling {
+    jacobi: Option<Vec<f64>>,
+    max_diag: Option<Vec<f64>>,
 }
 
 struct Timers {
@@ -186,7 +194,8 @@ pub(crate) fn solve(
     }
 
     let mut radius = options.initial_trust_region_radius;
-    let mut mu = MIN_MU;
+    let mut mu = options.min_regularization;
+    let mut scaling = Scaling::default();
     let mut model = match linearize(
         &layout,
         options,
@@ -198,6 +207,7 @@ pub(crate) fn solve(
         &mut hess,
         &mut normal,
         &mut mu,
+        &mut scaling,
         &mut timers,
     ) {
         Some(m) => m,
@@ -324,7 +334,7 @@ pub(crate) fn solve(
                 radius = radius.max(3.0 * step_tilde_norm);
             }
             radius = radius.min(options.max_trust_region_radius);
-            mu = (2.0 * mu / MU_INCREASE).max(MIN_MU);
+            mu = (2.0 * mu / MU_INCREASE).max(options.min_regularization);
             summary.num_successful_steps += 1;
             // The model's Hessian buffer is reused for the new linearisation.
             hess = std::mem::take(&mut model.hess);
@@ -339,6 +349,7 @@ pub(crate) fn solve(
                 &mut hess,
                 &mut normal,
                 &mut mu,
+                &mut scaling,
                 &mut timers,
             ) {
                 Some(m) => m,
@@ -518,20 +529,30 @@ fn linearize(
     hess: &mut Vec<f64>,
     normal: &mut NormalSolver,
     mu: &mut f64,
+    scaling: &mut Scaling,
     timers: &mut Timers,
 ) -> Option<Model> {
     let n = layout.num_free();
     let t = Instant::now();
     let gradient = layout.gradient(residuals, jac);
     layout.assemble_hessian(jac, hess);
-    let raw_diag = layout.hessian_diagonal(hess);
-    let scale: Vec<f64> = if options.jacobi_scaling {
-        raw_diag
-            .iter()
-            .map(|d| 1.0 / (1.0 + d.max(0.0).sqrt()))
-            .collect()
-    } else {
-        vec![1.0; n]
+    // As in Ceres, the Jacobi scaling comes from the column norms at the starting point and
+    // stays fixed, so the scaled problem does not change under the minimiser's feet.
+    let scale: Vec<f64> = match scaling.jacobi.as_ref() {
+        Some(s) => s.clone(),
+        None => {
+            let s: Vec<f64> = if options.jacobi_scaling {
+                let raw_diag = layout.hessian_diagonal(hess);
+                raw_diag
+                    .iter()
+                    .map(|d| 1.0 / (1.0 + d.max(0.0).sqrt()))
+                    .collect()
+            } else {
+                vec![1.0; n]
+            };
+            scaling.jacobi = Some(s.clone());
+            s
+        }
     };
     if options.jacobi_scaling {
         layout.scale_hessian(hess, &scale);
@@ -555,13 +576,26 @@ fn linearize(
         layout.fix_scalars(hess, &held);
     }
     let hdiag = layout.hessian_diagonal(hess);
-    let diag: Vec<f64> = hdiag
+    let mut diag: Vec<f64> = hdiag
         .iter()
         .map(|d| {
             d.clamp(options.min_lm_diagonal, options.max_lm_diagonal)
                 .sqrt()
         })
         .collect();
+    if options.monotone_scaling {
+        // Moré's rule (MINPACK): a direction whose sensitivity fades keeps the scale it had,
+        // so the trust region does not balloon along it.
+        match scaling.max_diag.as_mut() {
+            Some(m) => {
+                for (d, m) in diag.iter_mut().zip(m.iter_mut()) {
+                    *m = m.max(*d);
+                    *d = *m;
+                }
+            }
+            None => scaling.max_diag = Some(diag.clone()),
+        }
+    }
     let g_tilde: Vec<f64> = gs.iter().zip(&diag).map(|(g, d)| g / d).collect();
     let v: Vec<f64> = g_tilde.iter().zip(&diag).map(|(g, d)| g / d).collect();
     let hv = layout.hess_mul(hess, &v);
@@ -580,7 +614,7 @@ fn linearize(
             step = Some(s);
             break;
         }
-        *mu *= MU_INCREASE;
+        *mu = (*mu * MU_INCREASE).max(FIRST_MU);
         tracing::debug!(
             mu = *mu,
             "normal equations not positive definite, raising regularisation"

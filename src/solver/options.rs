@@ -52,6 +52,14 @@ pub struct SolverOptions {
     /// Clamp of the squared column norms forming the dogleg's scaling diagonal D.
     pub min_lm_diagonal: f64,
     pub max_lm_diagonal: f64,
+    /// Smallest μ of the regularised Gauss-Newton step (Ĥ + μD²) x̂ = −ĝ. Ceres uses 1e-8
+    /// always; 0 takes the pure Gauss-Newton step whenever Ĥ factorises and regularises only
+    /// when it does not (rank-deficient Jacobians), which avoids the bias μ puts on
+    /// ill-conditioned directions.
+    pub min_regularization: f64,
+    /// Never let the trust region's scaling diagonal D shrink (Moré's rule, as MINPACK does);
+    /// Ceres recomputes it every iteration (false).
+    pub monotone_scaling: bool,
     /// Log every iteration at info level (otherwise at debug level).
     pub log_iterations: bool,
 }
@@ -73,6 +81,8 @@ impl Default for SolverOptions {
             jacobi_scaling: true,
             min_lm_diagonal: 1e-6,
             max_lm_diagonal: 1e32,
+            monotone_scaling: false,
+            min_regularization: 1e-8,
             log_iterations: false,
         }
     }
@@ -100,11 +110,15 @@ impl SolverOptions {
             ("parameter_tolerance", self.parameter_tolerance),
             ("min_trust_region_radius", self.min_trust_region_radius),
             ("min_relative_decrease", self.min_relative_decrease),
+            ("min_regularization", self.min_regularization),
         ];
         for (name, v) in non_negative {
             if v.is_nan() || v < 0.0 {
                 return Err(format!("{name} must be non-negative, got {v}"));
             }
+        }
+        if self.min_regularization >= 1.0 {
+            return Err("min_regularization must be below 1 (the largest μ tried)".into());
         }
         if self.min_lm_diagonal > self.max_lm_diagonal {
             return Err("min_lm_diagonal exceeds max_lm_diagonal".into());

@@ -135,7 +135,7 @@ fn powell_function_reaches_its_singular_minimum() {
 #[test]
 fn rosenbrock_from_the_classic_start() {
     for dogleg_type in [DoglegType::Traditional, DoglegType::Subspace] {
-        for jacobi_scaling in [true, false] {
+        for (jacobi_scaling, monotone_scaling) in [(true, false), (false, false), (true, true)] {
             let mut p = Problem::new();
             let x = p.add_parameter_block(&[-1.2, 1.0]);
             p.add_residual_block(
@@ -152,6 +152,7 @@ fn rosenbrock_from_the_classic_start() {
                 .solve(&SolverOptions {
                     dogleg_type,
                     jacobi_scaling,
+                    monotone_scaling,
                     ..tight()
                 })
                 .unwrap();
