@@ -5,7 +5,13 @@ import json
 import sys
 
 bench = json.load(open(sys.argv[1]))
-chumpy = json.load(open(sys.argv[2])) if len(sys.argv) > 2 else None
+def load_chumpy(path):
+    # SuperLU prints "dgstrf info N" on stdout for singular systems; the JSON follows.
+    text = open(path).read()
+    return json.loads(text[text.index("\n{") + 1:] if not text.startswith("{") else text)
+
+
+chumpy = load_chumpy(sys.argv[2]) if len(sys.argv) > 2 else None
 
 if "nist" in bench:
     res = bench["nist"]["results"]

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import time
 
@@ -84,7 +85,17 @@ def lre(v, c, d):
     return max(0.0, min(float(d), -math.log10(err)))
 
 
+class Timeout(Exception):
+    pass
+
+
+def on_alarm(signum, frame):
+    raise Timeout()
+
+
 def main():
+    signal.signal(signal.SIGALRM, on_alarm)
+    limit = int(os.environ.get("CHUMPY_TIME_LIMIT", "120"))
     nist_dir = sys.argv[1]
     maxiter = int(sys.argv[2]) if len(sys.argv) > 2 else 2000
     ms = models()
@@ -111,12 +122,17 @@ def main():
             steps = [0]
             t = time.time()
             err = None
+            signal.alarm(limit)
             try:
                 ch.minimize(resid, x0=[b], method="dogleg",
                             callback=lambda _: steps.__setitem__(0, steps[0] + 1),
                             options={"maxiter": maxiter, "disp": False, "e_1": 1e-15, "e_2": 1e-15, "e_3": 0.0})
+            except Timeout:
+                # chumpy's inner loop never ends once the parameters turn non-finite
+                err = f"no result within {limit} s"
             except Exception as e:  # chumpy raises on singular systems
                 err = repr(e)
+            signal.alarm(0)
             secs = time.time() - t
             bv = np.array(b.r, dtype=float)
             rss = float(np.sum((model(ch.array(bv)).r - target) ** 2))

@@ -260,8 +260,47 @@ fn bench_chain(
     }
     pb.finish_and_clear();
     let (a, b) = sb::linear_fit(&xs, &ys);
+    // The chain and sparse paths against a dense solve of the same small chain.
+    let mut dense_check = Vec::new();
+    for frames in [10usize, 50] {
+        let data = ChainData::generate(&ChainSpec {
+            frames,
+            block_size: 20,
+            seed: 3,
+            coupling_weight: 1.0,
+        });
+        let mut solutions = Vec::new();
+        for solver in [
+            LinearSolverType::DenseCholesky,
+            LinearSolverType::BlockTridiagonal,
+            LinearSolverType::SparseCholesky,
+        ] {
+            let (mut p, ids) = data.build();
+            let options = SolverOptions {
+                linear_solver: solver,
+                ..sb::nist_options()
+            };
+            p.solve(&options)?;
+            solutions.push(
+                ids.iter()
+                    .flat_map(|id| p.parameters(*id).to_vec())
+                    .collect::<Vec<f64>>(),
+            );
+        }
+        let diff = |a: &[f64], b: &[f64]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        dense_check.push(json!({
+            "frames": frames,
+            "max_abs_diff_block_tridiagonal_vs_dense": diff(&solutions[1], &solutions[0]),
+            "max_abs_diff_sparse_vs_dense": diff(&solutions[2], &solutions[0]),
+        }));
+    }
     Ok(
-        json!({ "options": format!("{:?}", sb::peer_options()), "sizes": rows, "fit_seconds": { "a": a, "b_per_frame": b } }),
+        json!({ "options": format!("{:?}", sb::peer_options()), "sizes": rows, "fit_seconds": { "a": a, "b_per_frame": b }, "dense_check": dense_check }),
     )
 }
 
