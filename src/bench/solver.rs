@@ -7,7 +7,26 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::solver::nist::{NistProblem, lre};
+use crate::solver::SolverError;
+use crate::solver::nist::{NistError, NistProblem, lre};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("{path}: {message}")]
+    Io {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error(transparent)]
+    Nist(#[from] NistError),
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+    #[error("{harness}: {message}")]
+    Peer {
+        harness: std::path::PathBuf,
+        message: String,
+    },
+}
 use crate::solver::{DoglegType, LinearSolverType, SolverOptions, Summary};
 
 /// The settings used for every NIST problem (the same for all 27, no per-problem tuning):
@@ -117,15 +136,21 @@ pub fn run_nist(
 }
 
 /// Every `.dat` file in `dir`, sorted by name.
-pub fn load_nist_dir(dir: &Path) -> anyhow::Result<Vec<NistProblem>> {
+pub fn load_nist_dir(dir: &Path) -> Result<Vec<NistProblem>, BenchError> {
     let mut paths: Vec<_> = std::fs::read_dir(dir)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        .map_err(|e| BenchError::Io {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "dat"))
         .collect();
     paths.sort();
     if paths.is_empty() {
-        anyhow::bail!("{}: no NIST .dat files", dir.display());
+        return Err(BenchError::Io {
+            path: dir.to_path_buf(),
+            message: "no NIST .dat files".into(),
+        });
     }
     paths.iter().map(|p| Ok(NistProblem::load(p)?)).collect()
 }
@@ -159,7 +184,7 @@ pub fn time_solves(
     runs: usize,
     build: impl Fn() -> crate::solver::Problem,
     options: &SolverOptions,
-) -> anyhow::Result<RunStats> {
+) -> Result<RunStats, BenchError> {
     let mut seconds = Vec::new();
     let mut last: Option<Summary> = None;
     for _ in 0..runs.max(1) {
@@ -195,7 +220,7 @@ pub fn run_ceres(
     problem_file: &Path,
     runs: usize,
     threads: usize,
-) -> anyhow::Result<RunStats> {
+) -> Result<RunStats, BenchError> {
     let o = peer_options();
     let mut seconds = Vec::new();
     let mut last = None;
@@ -208,14 +233,19 @@ pub fn run_ceres(
             .args(["--parameter-tolerance", &o.parameter_tolerance.to_string()])
             .args(["--threads", &threads.to_string()])
             .output()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", harness.display()))?;
+            .map_err(|e| BenchError::Peer {
+                harness: harness.to_path_buf(),
+                message: e.to_string(),
+            })?;
         if !out.status.success() {
-            anyhow::bail!(
-                "{} failed on {}: {}",
-                harness.display(),
-                problem_file.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
+            return Err(BenchError::Peer {
+                harness: harness.to_path_buf(),
+                message: format!(
+                    "failed on {}: {}",
+                    problem_file.display(),
+                    String::from_utf8_lossy(&out.stderr)
+                ),
+            });
         }
         let text = String::from_utf8_lossy(&out.stdout);
         let line = text
@@ -223,8 +253,9 @@ pub fn run_ceres(
             .rev()
             .find(|l| l.trim_start().starts_with('{'))
             .unwrap_or("");
-        let run: CeresRun = serde_json::from_str(line).map_err(|e| {
-            anyhow::anyhow!("{}: unreadable output ({e}): {text}", harness.display())
+        let run: CeresRun = serde_json::from_str(line).map_err(|e| BenchError::Peer {
+            harness: harness.to_path_buf(),
+            message: format!("unreadable output ({e}): {text}"),
         })?;
         seconds.push(run.seconds);
         last = Some(run);
