@@ -7,14 +7,46 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::solver::nist::{NistProblem, lre};
+use crate::solver::SolverError;
+use crate::solver::nist::{NistError, NistProblem, lre};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("{path}: {message}")]
+    Io {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error(transparent)]
+    Nist(#[from] NistError),
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+    #[error("{harness}: {message}")]
+    Peer {
+        harness: std::path::PathBuf,
+        message: String,
+    },
+}
 use crate::solver::{DoglegType, LinearSolverType, SolverOptions, Summary};
 
-/// The settings used for every NIST problem (no per-problem tuning): tolerances at the limit
-/// of double precision and a generous iteration cap, Jacobi scaling on.
+/// The settings used for every NIST problem (the same for all 27, no per-problem tuning):
+/// tolerances at the limit of double precision, a generous iteration cap, Jacobi scaling on,
+/// a moderate initial radius, Moré's monotone scaling and the pure Gauss-Newton step while
+/// JᵀJ factorises. `ceres_default_nist_options` is the same with Ceres's trust-region
+/// defaults, for comparison.
 pub fn nist_options() -> SolverOptions {
     SolverOptions {
-        max_iterations: 2000,
+        initial_trust_region_radius: 100.0,
+        monotone_scaling: true,
+        min_regularization: 0.0,
+        ..ceres_default_nist_options()
+    }
+}
+
+/// Tight tolerances, otherwise Ceres's defaults (radius 1e4, μ ≥ 1e-8, per-iteration D).
+pub fn ceres_default_nist_options() -> SolverOptions {
+    SolverOptions {
+        max_iterations: 3000,
         function_tolerance: 1e-15,
         gradient_tolerance: 1e-20,
         parameter_tolerance: 1e-15,
@@ -36,12 +68,17 @@ pub fn peer_options() -> SolverOptions {
 #[derive(Clone, Debug, Serialize)]
 pub struct NistResult {
     pub problem: String,
+    pub settings: String,
     pub difficulty: String,
     pub start: usize,
     pub dogleg: String,
     /// Correct significant digits: the minimum LRE over the parameters.
     pub lre_parameters: f64,
     pub lre_each: Vec<f64>,
+    pub parameters: Vec<f64>,
+    pub certified: Vec<f64>,
+    /// Σ r² at the file's certified parameters: a check of the file itself.
+    pub rss_at_certified: f64,
     pub lre_rss: f64,
     pub iterations: usize,
     pub successful_steps: usize,
@@ -51,7 +88,12 @@ pub struct NistResult {
     pub seconds: f64,
 }
 
-pub fn run_nist(problem: &NistProblem, start: usize, options: &SolverOptions) -> NistResult {
+pub fn run_nist(
+    problem: &NistProblem,
+    start: usize,
+    options: &SolverOptions,
+    settings: &str,
+) -> NistResult {
     let (mut p, b) = problem.build(&problem.starts[start - 1]);
     let t = Instant::now();
     let outcome = p.solve(options);
@@ -74,6 +116,10 @@ pub fn run_nist(problem: &NistProblem, start: usize, options: &SolverOptions) ->
     };
     NistResult {
         problem: problem.name.clone(),
+        settings: settings.to_string(),
+        parameters: params.clone(),
+        certified: problem.certified.clone(),
+        rss_at_certified: problem.rss(&problem.certified),
         difficulty: problem.difficulty.clone(),
         start,
         dogleg: format!("{:?}", options.dogleg_type),
@@ -90,15 +136,21 @@ pub fn run_nist(problem: &NistProblem, start: usize, options: &SolverOptions) ->
 }
 
 /// Every `.dat` file in `dir`, sorted by name.
-pub fn load_nist_dir(dir: &Path) -> anyhow::Result<Vec<NistProblem>> {
+pub fn load_nist_dir(dir: &Path) -> Result<Vec<NistProblem>, BenchError> {
     let mut paths: Vec<_> = std::fs::read_dir(dir)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        .map_err(|e| BenchError::Io {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "dat"))
         .collect();
     paths.sort();
     if paths.is_empty() {
-        anyhow::bail!("{}: no NIST .dat files", dir.display());
+        return Err(BenchError::Io {
+            path: dir.to_path_buf(),
+            message: "no NIST .dat files".into(),
+        });
     }
     paths.iter().map(|p| Ok(NistProblem::load(p)?)).collect()
 }
@@ -132,7 +184,7 @@ pub fn time_solves(
     runs: usize,
     build: impl Fn() -> crate::solver::Problem,
     options: &SolverOptions,
-) -> anyhow::Result<RunStats> {
+) -> Result<RunStats, BenchError> {
     let mut seconds = Vec::new();
     let mut last: Option<Summary> = None;
     for _ in 0..runs.max(1) {
@@ -168,7 +220,7 @@ pub fn run_ceres(
     problem_file: &Path,
     runs: usize,
     threads: usize,
-) -> anyhow::Result<RunStats> {
+) -> Result<RunStats, BenchError> {
     let o = peer_options();
     let mut seconds = Vec::new();
     let mut last = None;
@@ -181,14 +233,19 @@ pub fn run_ceres(
             .args(["--parameter-tolerance", &o.parameter_tolerance.to_string()])
             .args(["--threads", &threads.to_string()])
             .output()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", harness.display()))?;
+            .map_err(|e| BenchError::Peer {
+                harness: harness.to_path_buf(),
+                message: e.to_string(),
+            })?;
         if !out.status.success() {
-            anyhow::bail!(
-                "{} failed on {}: {}",
-                harness.display(),
-                problem_file.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
+            return Err(BenchError::Peer {
+                harness: harness.to_path_buf(),
+                message: format!(
+                    "failed on {}: {}",
+                    problem_file.display(),
+                    String::from_utf8_lossy(&out.stderr)
+                ),
+            });
         }
         let text = String::from_utf8_lossy(&out.stdout);
         let line = text
@@ -196,8 +253,9 @@ pub fn run_ceres(
             .rev()
             .find(|l| l.trim_start().starts_with('{'))
             .unwrap_or("");
-        let run: CeresRun = serde_json::from_str(line).map_err(|e| {
-            anyhow::anyhow!("{}: unreadable output ({e}): {text}", harness.display())
+        let run: CeresRun = serde_json::from_str(line).map_err(|e| BenchError::Peer {
+            harness: harness.to_path_buf(),
+            message: format!("unreadable output ({e}): {text}"),
         })?;
         seconds.push(run.seconds);
         last = Some(run);
