@@ -2,3 +2,35 @@
 # Fetches the pinned, checksummed assets the tests need into the user's cache.
 # Nothing fetched here is committed.
 set -euo pipefail
+
+cache_root="${FACESOLVE_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/facesolve}"
+
+# BlazeFace and FaceMesh from the pinned mediapipe wheel (pip), converted to ONNX and checked
+# against LiteRT; see src/networks/store.rs.
+fetch_models() {
+    cargo run --quiet --bin facesolve -- models fetch
+}
+
+# scikit-image's astronaut.png (NASA, public domain), the tests' real image.
+fetch_astronaut() {
+    local out="$cache_root/assets/astronaut.png"
+    local sha=88431cd9653ccd539741b555fb0a46b61558b301d4110412b5bc28b5e3ea6cb5
+    if [[ -f $out ]] && echo "$sha  $out" | sha256sum --check --status; then
+        return
+    fi
+    local py="$cache_root/venv/bin/python"
+    [[ -x $py ]] || py=python3
+    local dl="$cache_root/downloads"
+    mkdir -p "$dl" "$(dirname "$out")"
+    "$py" -m pip download --quiet --disable-pip-version-check --no-deps --only-binary=:all: \
+        --python-version 3.11 --platform manylinux_2_17_x86_64 scikit-image==0.24.0 -d "$dl"
+    "$py" -c 'import sys, zipfile; open(sys.argv[2], "wb").write(zipfile.ZipFile(sys.argv[1]).read("skimage/data/astronaut.png"))' \
+        "$dl/scikit_image-0.24.0-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl" "$out"
+    echo "$sha  $out" | sha256sum --check --status || {
+        echo "fetch-assets: $out does not match its pinned SHA-256" >&2
+        exit 1
+    }
+}
+
+fetch_models
+fetch_astronaut

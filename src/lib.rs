@@ -5,4 +5,5 @@ pub use facesolve_calib as calib;
 pub use facesolve_cameras as cameras;
 
 pub mod mesh;
+pub mod networks;
 pub mod progress;

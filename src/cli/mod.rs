@@ -21,12 +21,17 @@ pub enum Command {
     /// Inspect and validate camera calibrations.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// Fetch, list and verify the pinned pretrained networks.
+    #[command(subcommand)]
+    Models(models::ModelsCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
+        Command::Models(c) => models::run(c),
     }
 }
 
 mod calib;
+mod models;

@@ -1,0 +1,135 @@
+//! `facesolve models fetch|list|verify`: the pinned pretrained networks in the user's cache.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Subcommand;
+use facesolve::networks::facemesh::{FACEMESH_SIZE, FaceMesh, facemesh_input};
+use facesolve::networks::store::{ModelStatus, ModelStore, astronaut_png, cache_root};
+use facesolve::networks::test_tangents;
+
+#[derive(Subcommand)]
+pub enum ModelsCommand {
+    /// Download the pinned mediapipe wheel with pip, extract, verify, convert to ONNX and check
+    /// against LiteRT (into $FACESOLVE_CACHE, default ~/.cache/facesolve).
+    Fetch {
+        /// Download and convert again even if the cache verifies.
+        #[arg(long)]
+        force: bool,
+    },
+    /// The models, their files and whether they verify.
+    List,
+    /// Check every model file's SHA-256; fails if any is missing or corrupted.
+    Verify,
+    /// Time FaceMesh's forward pass and JVPs on the astronaut crop (benchmarks/networks/).
+    Bench {
+        /// Timed calls per figure (after warm-up); the median is reported.
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+        /// Tangent counts P to time the JVP with.
+        #[arg(long, value_delimiter = ',', default_value = "6,12,24")]
+        tangents: Vec<usize>,
+        /// Write the FaceMesh input used (raw little-endian f32, 1x192x192x3) here, for LiteRT.
+        #[arg(long)]
+        save_input: Option<PathBuf>,
+    },
+}
+
+fn print_status(s: &[ModelStatus]) {
+    for m in s {
+        let state = m.problem.as_deref().unwrap_or("ok");
+        println!("{:<10} {}", m.id.name(), state);
+        println!("{:<10} onnx {}", "", m.onnx.display());
+        println!("{:<10} jvp  {}", "", m.jvp.display());
+        if let Some(e) = &m.entry {
+            println!(
+                "{:<10} tflite sha256 {}, ONNX vs LiteRT max relative error {:.2e}",
+                "", e.tflite_sha256, e.conversion_max_rel_error
+            );
+        }
+    }
+}
+
+pub fn run(cmd: ModelsCommand) -> anyhow::Result<()> {
+    let store = ModelStore::at(cache_root()?);
+    match cmd {
+        ModelsCommand::Fetch { force } => {
+            let status = store.fetch(force)?;
+            print_status(&status);
+            if status.iter().any(|s| s.problem.is_some()) {
+                bail!("some models do not verify after fetching");
+            }
+        }
+        ModelsCommand::List => print_status(&store.verify()),
+        ModelsCommand::Verify => {
+            let status = store.verify();
+            print_status(&status);
+            let bad = status.iter().filter(|s| s.problem.is_some()).count();
+            if bad > 0 {
+                bail!("{bad} model(s) missing or corrupted; run `facesolve models fetch`");
+            }
+        }
+        ModelsCommand::Bench {
+            reps,
+            tangents,
+            save_input,
+        } => bench(&store, reps, &tangents, save_input)?,
+    }
+    Ok(())
+}
+
+fn median_ms(reps: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> {
+    let mut t = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let start = Instant::now();
+        f()?;
+        t.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    t.sort_by(f64::total_cmp);
+    Ok(t[t.len() / 2])
+}
+
+/// Prints one JSON object: medians in ms of FaceMesh forward and JVP per P, on the astronaut
+/// face crop (the same crop as tests/networks.rs).
+fn bench(
+    store: &ModelStore,
+    reps: usize,
+    ps: &[usize],
+    save_input: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let reps = reps.max(1);
+    let path = astronaut_png()?;
+    let img = image::open(&path)
+        .with_context(|| path.display().to_string())?
+        .to_rgb8();
+    let crop = image::imageops::crop_imm(&img, 155, 58, 142, 142).to_image();
+    let side = FACEMESH_SIZE as u32;
+    let crop = image::imageops::resize(&crop, side, side, image::imageops::FilterType::Triangle);
+    let x = facemesh_input(&crop)?.into_dyn();
+    if let Some(out) = save_input {
+        let bytes: Vec<u8> = x.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&out, bytes).with_context(|| out.display().to_string())?;
+    }
+    let net = FaceMesh::load(store)?;
+    net.network().linear.prepare(ps)?;
+    for _ in 0..5 {
+        net.forward(x.view())?;
+    }
+    let forward = median_ms(reps, || Ok(net.forward(x.view()).map(|_| ())?))?;
+    let mut jvp = Vec::new();
+    for &p in ps {
+        let t = test_tangents(x.shape(), p);
+        net.jvp(x.view(), t.view())?;
+        let ms = median_ms(reps.div_ceil(2), || {
+            Ok(net.jvp(x.view(), t.view()).map(|_| ())?)
+        })?;
+        jvp.push(serde_json::json!({"p": p, "ms": ms, "per_tangent_over_forward": (ms - forward) / p as f64 / forward}));
+    }
+    let threads = facesolve::networks::engine::thread_count();
+    println!(
+        "{}",
+        serde_json::json!({"engine": "tract-onnx 0.23.10", "threads": threads, "reps": reps, "forward_ms": forward, "jvp": jvp})
+    );
+    Ok(())
+}
