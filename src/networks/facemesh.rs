@@ -18,6 +18,12 @@ pub struct FaceMeshOutput {
 }
 
 impl FaceMeshOutput {
+    /// Landmark i's (x, y) in the pixel-centre convention of docs/conventions.md (raw - 0.5).
+    pub fn pixel_xy(&self, i: usize) -> [f32; 2] {
+        let p = self.landmarks[i];
+        [p[0] - 0.5, p[1] - 0.5]
+    }
+
     /// Probability that the crop holds a face.
     pub fn presence(&self) -> f32 {
         1.0 / (1.0 + (-self.presence_logit).exp())
