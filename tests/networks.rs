@@ -238,3 +238,33 @@ fn jvp_is_consistent_across_tangent_batches() {
         }
     }
 }
+
+#[test]
+fn any_onnx_file_gets_the_same_linearisation_and_bad_shapes_are_errors() {
+    let store = store();
+    let files = store
+        .model(ModelId::BlazeFace)
+        .unwrap_or_else(|e| panic!("{e}"));
+    // Network::from_onnx linearises on first use (the fetched venv's Python), then caches by SHA-256.
+    let generic = facesolve::networks::Network::from_onnx(&store, &files.onnx).unwrap();
+    let pinned = facesolve::networks::Network::from_store(&store, ModelId::BlazeFace).unwrap();
+    let x = ArrayD::from_shape_fn(IxDyn(&[1, 128, 128, 3]), |d| {
+        ((d[1] * 7 + d[2] * 3 + d[3]) % 17) as f32 / 8.5 - 1.0
+    });
+    let t = test_tangents(x.shape(), 2);
+    let (a, b) = (
+        generic.jvp(x.view(), t.view()).unwrap(),
+        pinned.jvp(x.view(), t.view()).unwrap(),
+    );
+    for (u, v) in a.tangents.iter().zip(&b.tangents) {
+        assert_eq!(u, v);
+    }
+    let wrong = ArrayD::<f32>::zeros(IxDyn(&[2, 64, 64, 3]));
+    let err = pinned.jvp(x.view(), wrong.view()).unwrap_err().to_string();
+    assert!(
+        err.contains("tangents") && err.contains("[2, 64, 64, 3]"),
+        "{err}"
+    );
+    let err = pinned.forward(wrong.view()).unwrap_err().to_string();
+    assert!(err.contains("image"), "{err}");
+}
