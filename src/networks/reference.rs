@@ -1,5 +1,5 @@
 //! A small float64 ONNX interpreter for the op set of the converted MediaPipe graphs (Conv,
-//! PRelu, Relu, Clip, Add, MaxPool, Pad, Transpose, Reshape, Concat, Identity). It shares no code
+//! PRelu, Relu, Clip, Add, Mul, MaxPool, Pad, Transpose, Reshape, Concat, Identity). It shares no code
 //! with tract or with the linearisation, so it serves as the test oracle for the JVPs: f64
 //! central differences at h = 1e-7 are exact to ~1e-7 on these piecewise-linear networks, where
 //! f32 differences are percent-level wrong (FACTS.md). Straightforward loops, not fast.
@@ -185,6 +185,7 @@ impl ReferenceGraph {
                     get(0)?.mapv(|v| v.clamp(lo, hi))
                 }
                 "Add" => (get(0)? + get(1)?).into_dyn(),
+                "Mul" => (get(0)? * get(1)?).into_dyn(),
                 "PRelu" => {
                     let x = get(0)?;
                     let s = get(1)?

@@ -44,6 +44,15 @@ const TFLITE_TO_ONNX_PY: &str = include_str!("convert/tflite_to_onnx.py");
 const LINEARIZE_ONNX_PY: &str = include_str!("convert/linearize_onnx.py");
 const CHECK_CONVERSION_PY: &str = include_str!("convert/check_conversion.py");
 
+/// SHA-256 of the embedded converter scripts.
+pub fn converter_sha256() -> String {
+    let mut h = Sha256::new();
+    for text in [TFLITE_TO_ONNX_PY, LINEARIZE_ONNX_PY, CHECK_CONVERSION_PY] {
+        h.update(text.as_bytes());
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Relative tolerance of the converted graph against LiteRT, checked at fetch time.
 pub const CONVERSION_TOLERANCE: f64 = 1e-5;
 
@@ -198,6 +207,9 @@ fn check_sha256(path: &Path, expected: &str, fix: &'static str) -> Result<(), St
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ManifestEntry {
     pub tflite_sha256: String,
+    /// SHA-256 of the converter scripts that made the files: a changed converter re-converts.
+    #[serde(default)]
+    pub converter_sha256: String,
     pub onnx_sha256: String,
     pub jvp_sha256: String,
     /// max |onnx - litert| / max |litert| over the fetch-time check's random inputs.
@@ -317,6 +329,15 @@ impl ModelStore {
                 path: self.manifest_path(),
                 detail: format!("no entry for {}; run `{FETCH}`", id.stem()),
             })?;
+        if entry.converter_sha256 != converter_sha256() {
+            return Err(StoreError::Manifest {
+                path: self.manifest_path(),
+                detail: format!(
+                    "{} was converted by another converter version; run `{FETCH}`",
+                    id.stem()
+                ),
+            });
+        }
         check_sha256(&files.onnx, &entry.onnx_sha256, FETCH)?;
         check_sha256(&files.jvp, &entry.jvp_sha256, FETCH)?;
         Ok(files)
@@ -421,10 +442,12 @@ impl ModelStore {
             bar.set_message(format!("linearise {}", id.name()));
             run_tool(
                 &format!("linearising {}", onnx.display()),
+                // Also rewrites the forward file with the faster PRelu form (see the script).
                 Command::new(self.venv_python())
                     .arg(scripts.join("linearize_onnx.py"))
                     .arg(&onnx)
-                    .arg(&jvp),
+                    .arg(&jvp)
+                    .arg(&onnx),
                 "",
             )?;
             bar.inc(1);
@@ -457,6 +480,7 @@ impl ModelStore {
                 id.stem().to_string(),
                 ManifestEntry {
                     tflite_sha256: id.tflite_sha256().to_string(),
+                    converter_sha256: converter_sha256(),
                     onnx_sha256: sha256_file(&onnx)?,
                     jvp_sha256: sha256_file(&jvp)?,
                     conversion_max_rel_error: err,
@@ -628,6 +652,7 @@ mod tests {
             "face_landmark".into(),
             ManifestEntry {
                 tflite_sha256: ModelId::FaceMesh.tflite_sha256().into(),
+                converter_sha256: converter_sha256(),
                 onnx_sha256: "00".repeat(32),
                 jvp_sha256: "00".repeat(32),
                 conversion_max_rel_error: 0.0,

@@ -10,9 +10,12 @@ Each op emits its primal and its tangent; nonlinearities use masks computed from
 - MaxPool (kernel == stride, no padding): mask = (x == upsampled max), the tangent is
   AveragePool(T * mask) / AveragePool(mask), i.e. the mean tangent over tied maxima;
 - Add, Pad (constant zero), Transpose, Reshape (batch kept), Concat, Identity: linear.
-Ops outside this list raise an error naming the op; the primal graph is untouched.
+Ops outside this list raise an error naming the op.
+PRelu's primal is rewritten as a*x + (1-a)*Relu(x) in the output (tract wires ONNX PRelu through a
+generic broadcasting select, ~40% of FaceMesh's time; per-channel Mul and Relu take fast paths).
+With OUT_FORWARD, the forward graph with that same rewrite is written too.
 
-Usage: linearize_onnx.py IN.onnx OUT.onnx
+Usage: linearize_onnx.py IN.onnx OUT.onnx [OUT_FORWARD.onnx]
 """
 import sys
 
@@ -26,7 +29,7 @@ class LinearizeError(Exception):
 
 
 def main():
-    if len(sys.argv) != 3:
+    if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     m = onnx.load(sys.argv[1])
     try:
@@ -35,6 +38,47 @@ def main():
         sys.exit(f"{sys.argv[1]}: {e}")
     onnx.save(out, sys.argv[2])
     print(f"{sys.argv[2]}: {len(out.graph.node)} nodes")
+    if len(sys.argv) == 4:
+        fwd = fast_prelu_forward(onnx.load(sys.argv[1]))
+        onnx.save(fwd, sys.argv[3])
+        print(f"{sys.argv[3]}: {len(fwd.graph.node)} nodes")
+
+
+def prelu_nodes(n, stem, slope_name, one_minus_name):
+    """a*x + (1-a)*Relu(x), writing n's output name."""
+    x, y = n.input[0], n.output[0]
+    return [
+        helper.make_node("Mul", [x, slope_name], [f"{stem}_ax"], name=f"{stem}_ax"),
+        helper.make_node("Relu", [x], [f"{stem}_relu"], name=f"{stem}_relu"),
+        helper.make_node("Mul", [f"{stem}_relu", one_minus_name], [f"{stem}_rx"], name=f"{stem}_rx"),
+        helper.make_node("Add", [f"{stem}_ax", f"{stem}_rx"], [y], name=f"{stem}_sum"),
+    ]
+
+
+def rewrite_prelus(nodes, consts, inits):
+    """Replaces each PRelu node (constant slope) by prelu_nodes; returns the new node list."""
+    out = []
+    for k, n in enumerate(nodes):
+        if n.op_type == "PRelu" and n.input[1] in consts:
+            stem = f"fastprelu_{k}"
+            a = consts[n.input[1]].astype(np.float32)
+            inits.append(numpy_helper.from_array(1.0 - a, f"{stem}_one_minus_slope"))
+            out.extend(prelu_nodes(n, stem, n.input[1], f"{stem}_one_minus_slope"))
+        else:
+            out.append(n)
+    return out
+
+
+def fast_prelu_forward(m):
+    g = m.graph
+    consts = {i.name: numpy_helper.to_array(i) for i in g.initializer}
+    inits = list(g.initializer)
+    nodes = rewrite_prelus(list(g.node), consts, inits)
+    graph = helper.make_graph(nodes, g.name, list(g.input), list(g.output), inits)
+    out = helper.make_model(graph, opset_imports=m.opset_import, producer_name=m.producer_name)
+    out.ir_version = m.ir_version
+    onnx.checker.check_model(out, full_check=True)
+    return out
 
 
 def linearize(m):
@@ -138,6 +182,7 @@ def linearize(m):
         nodes.append(helper.make_node("Identity", [tan[o.name]], [f"d_{o.name}"], name=f"out_d_{o.name}"))
         outputs.append(helper.make_tensor_value_info(f"d_{o.name}", TensorProto.FLOAT, shape))
     t_in = helper.make_tensor_value_info("tangents", TensorProto.FLOAT, ["P"] + x_shape[1:])
+    nodes = rewrite_prelus(nodes, consts, inits)
     graph = helper.make_graph(nodes, g.name + "_jvp", [g.input[0], t_in], outputs, inits)
     out = helper.make_model(graph, opset_imports=m.opset_import, producer_name="facesolve-linearize")
     out.ir_version = m.ir_version
