@@ -168,10 +168,10 @@ fn facemesh_jvp_matches_f64_central_differences() {
     let net = FaceMesh::load(&store()).unwrap_or_else(|e| panic!("{e}"));
     let mut x = facemesh_input(&astronaut_face_crop()).unwrap().into_dyn();
     let t = test_tangents(x.shape(), 4);
-    // On the raw 8-bit crop the landmark JVP is 0.8-2% off the f64 differences (measured), from
-    // flat regions whose near-tied max-pool windows and near-zero PReLU inputs float32 cannot
-    // order as float64 does. A dither of a quarter of an 8-bit level (as sensor noise gives)
-    // moves the image off them; then the linearisation itself is what is measured.
+    // On the raw 8-bit crop the f32 landmark JVP is 0.8-2% off the f64 differences (measured;
+    // the same graph in f64 is exact to 2.5e-8, docs/accuracy.md): flat regions leave PReLU
+    // inputs and max-pool gaps within f32 rounding of a kink, so f32 picks a neighbouring linear
+    // piece. A dither of a quarter of an 8-bit level (as sensor noise gives) moves off them.
     let raw = check_jvp_with(net.network(), x.view(), t.view(), 1e-7).unwrap();
     println!("undithered: {raw}");
     let dither = test_tangents(x.shape(), 8);
