@@ -293,3 +293,32 @@ impl Network {
         self.linear.jvp(image, tangents)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn networks_can_be_shared_across_threads() {
+        // The solver evaluates cameras and frames in parallel (rayon) against one loaded network.
+        fn shared<T: Send + Sync>() {}
+        shared::<Network>();
+        shared::<OnnxModel>();
+        shared::<JvpModel>();
+    }
+
+    #[test]
+    fn a_missing_file_is_a_load_error_naming_it() {
+        let err = OnnxModel::load(Path::new("/nonexistent/model.onnx"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("/nonexistent/model.onnx") && err.contains("no such file"),
+            "{err}"
+        );
+        let err = JvpModel::load(Path::new("/nonexistent/m_jvp.onnx"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("m_jvp.onnx"), "{err}");
+    }
+}
