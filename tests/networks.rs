@@ -7,7 +7,9 @@ use std::path::Path;
 use facesolve::networks::blazeface::{BLAZEFACE_SIZE, BlazeFace, blazeface_input};
 use facesolve::networks::facemesh::{FACEMESH_SIZE, FaceMesh, facemesh_input};
 use facesolve::networks::ndarray::{ArrayD, IxDyn};
-use facesolve::networks::{ModelId, ModelStore, OnnxModel, check_jvp_with, test_tangents};
+use facesolve::networks::{
+    ModelId, ModelStore, OnnxModel, check_jvp, check_jvp_with, test_tangents,
+};
 use image::imageops::{FilterType, crop_imm, resize};
 
 fn store() -> ModelStore {
@@ -195,10 +197,20 @@ fn blazeface_jvp_matches_f64_central_differences() {
         FilterType::Triangle,
     );
     let x = blazeface_input(&small).unwrap().into_dyn();
-    let t = test_tangents(x.shape(), 4);
-    let report = check_jvp_with(net.network(), x.view(), t.view(), 1e-7).unwrap();
+    // What `--check-jvp` runs: 4 directions at h = 1e-7, on the image and on it dithered.
+    let report = check_jvp(net.network(), x.view()).unwrap();
     println!("{report}");
+    assert_eq!(report.directions.len(), 4);
+    assert!(
+        report
+            .to_string()
+            .ends_with(&format!("max relative error: {:.3e}", report.max_rel_error))
+    );
     assert!(report.max_rel_error < 1e-5, "{report}");
+    assert!(
+        report.dithered_max_rel_error.is_some_and(|d| d < 1e-5),
+        "{report}"
+    );
 }
 
 #[test]

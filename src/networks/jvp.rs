@@ -187,6 +187,10 @@ pub struct JvpCheck {
     /// network is not differentiable), so the comparison may show errors that are not the
     /// linearisation's; dithering the image by ~1e-3 removes them.
     pub maxpool_ties: usize,
+    /// The same check on the image plus a 1e-3 dither ([`check_jvp`] only): when this is small
+    /// and `max_rel_error` is not, the difference comes from float32 evaluation at activations
+    /// within rounding of a kink (docs/accuracy.md), not from the linearisation.
+    pub dithered_max_rel_error: Option<f64>,
     pub directions: Vec<DirectionError>,
     pub max_rel_error: f64,
 }
@@ -206,6 +210,12 @@ impl std::fmt::Display for JvpCheck {
                 "note: {} max-pool windows are (near-)tied at this image (flat regions): float32 cannot \
                  resolve their argmax, so errors there are not the linearisation's",
                 self.maxpool_ties
+            )?;
+        }
+        if let Some(d) = self.dithered_max_rel_error {
+            writeln!(
+                f,
+                "same image + 1e-3 dither (off float32-unresolvable kinks): max relative error {d:.3e}"
             )?;
         }
         write!(f, "max relative error: {:.3e}", self.max_rel_error)
@@ -311,16 +321,24 @@ pub fn check_jvp_with(
     Ok(JvpCheck {
         step,
         maxpool_ties,
+        dithered_max_rel_error: None,
         directions,
         max_rel_error,
     })
 }
 
-/// [`check_jvp_with`] along 4 [`test_tangents`] at [`CHECK_STEP`]: what `--check-jvp` prints.
+/// [`check_jvp_with`] along 4 [`test_tangents`] at [`CHECK_STEP`], on the image and on the
+/// image plus a 1e-3 dither: what `--check-jvp` prints.
 pub fn check_jvp(
     net: &super::engine::Network,
     image: ArrayViewD<f32>,
 ) -> Result<JvpCheck, NetworkError> {
     let t = test_tangents(image.shape(), 4);
-    check_jvp_with(net, image, t.view(), CHECK_STEP)
+    let mut report = check_jvp_with(net, image.view(), t.view(), CHECK_STEP)?;
+    let mut dithered = image.to_owned();
+    let noise = t.index_axis(ndarray::Axis(0), 3);
+    dithered.zip_mut_with(&noise.insert_axis(ndarray::Axis(0)), |v, n| *v += 1e-3 * n);
+    report.dithered_max_rel_error =
+        Some(check_jvp_with(net, dithered.view(), t.view(), CHECK_STEP)?.max_rel_error);
+    Ok(report)
 }
