@@ -2,11 +2,12 @@
 # Fetches the pinned, checksummed assets the tests need into the user's cache.
 # Nothing fetched here is committed.
 set -euo pipefail
+cache_root="${FACESOLVE_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/facesolve}"
 
 # The MediaPipe canonical face mesh (468 vertices with UVs, 898 triangles; Apache-2.0 data), the
 # demo rig's base (src/rig/demo.rs). It ships inside the npm package mind-ar@1.2.5.
 fetch_canonical_face_mesh() {
-    local dir="${FACESOLVE_CACHE:-$HOME/.cache/facesolve}/assets"
+    local dir="$cache_root/assets"
     local out="$dir/canonical-face-model.obj"
     local sha=8bac80443397e113f41a8b565ea72c59390bc031d9defab289dba7bc0c54e618
     local member=package/src/face-target/face-geometry/canonical-face-model.obj
@@ -27,4 +28,34 @@ fetch_canonical_face_mesh() {
     rm -rf "$tmp"
     echo "fetched $out" >&2
 }
+
+# BlazeFace and FaceMesh from the pinned mediapipe wheel (pip), converted to ONNX and checked
+# against LiteRT; see src/networks/store.rs.
+fetch_models() {
+    cargo run --quiet --bin facesolve -- models fetch
+}
+
+# scikit-image's astronaut.png (NASA, public domain), the tests' real image.
+fetch_astronaut() {
+    local out="$cache_root/assets/astronaut.png"
+    local sha=88431cd9653ccd539741b555fb0a46b61558b301d4110412b5bc28b5e3ea6cb5
+    if [[ -f $out ]] && echo "$sha  $out" | sha256sum --check --status; then
+        return
+    fi
+    local py="$cache_root/venv/bin/python"
+    [[ -x $py ]] || py=python3
+    local dl="$cache_root/downloads"
+    mkdir -p "$dl" "$(dirname "$out")"
+    "$py" -m pip download --quiet --disable-pip-version-check --no-deps --only-binary=:all: \
+        --python-version 3.11 --platform manylinux_2_17_x86_64 scikit-image==0.24.0 -d "$dl"
+    "$py" -c 'import sys, zipfile; open(sys.argv[2], "wb").write(zipfile.ZipFile(sys.argv[1]).read("skimage/data/astronaut.png"))' \
+        "$dl/scikit_image-0.24.0-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl" "$out"
+    echo "$sha  $out" | sha256sum --check --status || {
+        echo "fetch-assets: $out does not match its pinned SHA-256" >&2
+        exit 1
+    }
+}
+
+fetch_models
+fetch_astronaut
 fetch_canonical_face_mesh

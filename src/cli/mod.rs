@@ -31,6 +31,9 @@ pub enum Command {
     Flow(flow::FlowArgs),
     /// Run the main job on the embedded default (for now: validate the example stereo rig).
     Demo(demo::DemoArgs),
+    /// Fetch, list and verify the pinned pretrained networks.
+    #[command(subcommand)]
+    Models(models::ModelsCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -40,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Rig(c) => rig::run(c),
         Command::Flow(a) => flow::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Models(c) => models::run(c),
     }
 }
 
@@ -48,3 +52,4 @@ mod calib;
 mod demo;
 mod flow;
 mod rig;
+mod models;
