@@ -4,6 +4,8 @@
 pub use facesolve_calib as calib;
 pub use facesolve_cameras as cameras;
 
+pub mod bench;
 pub mod mesh;
 pub mod progress;
+pub mod solver;
 pub mod render;
