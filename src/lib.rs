@@ -6,6 +6,8 @@ pub use facesolve_cameras as cameras;
 
 pub mod bench;
 pub mod mesh;
+pub mod networks;
 pub mod progress;
-pub mod solver;
 pub mod render;
+pub mod rig;
+pub mod solver;

@@ -24,14 +24,27 @@ pub enum Command {
     /// Benchmarks (results go to docs/benchmarks.md).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Inspect a face rig and draw its shapes.
+    #[command(subcommand)]
+    Rig(rig::RigCommand),
+    /// Dense optical flow between two images (OpenCV DIS).
+    Flow(flow::FlowArgs),
+    /// Render a rig through a camera; --check-gradients verifies the renderer's derivatives.
+    Render(render::RenderArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Rig(c) => rig::run(c),
+        Command::Flow(a) => flow::run(a),
+        Command::Render(a) => render::run(a),
     }
 }
 
 mod bench;
 mod calib;
+mod flow;
+mod render;
+mod rig;
