@@ -16,12 +16,17 @@ use facesolve::render::{
     Albedo, Background, MeshTopology, ParameterSet, RenderOptions, Renderer, Scene, ShLighting,
     TangentImages, Texture, obj::read_obj,
 };
+use facesolve::rig::{DemoOptions, Rig};
 use nalgebra::{Rotation3, Vector3};
 
 #[derive(Parser)]
 struct Args {
-    /// The canonical face mesh OBJ (centimetres).
-    obj: PathBuf,
+    /// The canonical face mesh OBJ (centimetres), textured.
+    obj: Option<PathBuf>,
+    /// Benchmark the demo rig (mouth interior and teeth, per-vertex albedo) subdivided this many
+    /// times instead of an OBJ.
+    #[arg(long)]
+    demo_subdivide: Option<u32>,
     /// Timed repetitions per figure (the median is reported).
     #[arg(long, default_value_t = 15)]
     runs: usize,
@@ -148,7 +153,23 @@ fn parameters(mesh: &TriangleMesh, n: usize) -> VertexTangents {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let raw = read_obj(&args.obj, 0.01)?;
+    let (raw, vertex_albedo) = match (&args.obj, args.demo_subdivide) {
+        (Some(obj), None) => (read_obj(obj, 0.01)?, None),
+        (None, Some(n)) => {
+            let rig = Rig::demo(&DemoOptions {
+                subdivisions: n,
+                ..Default::default()
+            })?;
+            let mesh = rig.evaluate(&rig.neutral_params())?;
+            let albedo: Option<Vec<[f64; 3]>> = rig.vertex_albedo().map(|a| {
+                a.iter()
+                    .map(|c| [c.x as f64, c.y as f64, c.z as f64])
+                    .collect()
+            });
+            (mesh, albedo)
+        }
+        _ => anyhow::bail!("give either an OBJ path or --demo-subdivide N"),
+    };
     // The canonical model has y up and looks along +z; the camera frame has y down and looks
     // along +z, so turn it half a turn about x and put its centre 0.55 m ahead.
     let turn = Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
@@ -198,7 +219,10 @@ fn main() -> anyhow::Result<()> {
             })
         })
         .collect();
-    let albedo = Albedo::Texture(Texture::new(tw, th, texels)?);
+    let albedo = match vertex_albedo {
+        Some(colours) => Albedo::PerVertex(colours),
+        None => Albedo::Texture(Texture::new(tw, th, texels)?),
+    };
     let light_dir = Vector3::new(0.3, -0.4, -1.0).normalize();
     let lighting = ShLighting::ambient_and_linear([0.4; 3], [0.6; 3], light_dir);
     let background = Background::Colour([0.2, 0.2, 0.2]);
@@ -325,7 +349,7 @@ fn main() -> anyhow::Result<()> {
 
     if let Some(path) = &args.export {
         let Albedo::Texture(tex) = &albedo else {
-            unreachable!()
+            anyhow::bail!("--export needs the textured OBJ scene");
         };
         let scene_json = serde_json::json!({
             "width": camera.width, "height": camera.height,

@@ -34,6 +34,8 @@ pub enum Command {
     /// Fetch, list and verify the pinned pretrained networks.
     #[command(subcommand)]
     Models(models::ModelsCommand),
+    /// Render a rig through a camera; --check-gradients verifies the renderer's derivatives.
+    Render(render::RenderArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -44,6 +46,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Flow(a) => flow::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Models(c) => models::run(c),
+        Command::Render(a) => render::run(a),
     }
 }
 
@@ -51,5 +54,6 @@ mod bench;
 mod calib;
 mod demo;
 mod flow;
-mod rig;
 mod models;
+mod render;
+mod rig;
