@@ -30,37 +30,33 @@ pub enum ValidateError {
 /// Angles between the rays through opposite edges of the imager, in degrees: horizontal through
 /// the principal point's row, vertical through its column, diagonal corner to corner. The
 /// edges are the outer pixel edges (-0.5 and size - 0.5; docs/conventions.md, "Pixels").
+/// `None` where an edge pixel does not unproject (a model not invertible out there).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FieldOfView {
-    pub horizontal_deg: f64,
-    pub vertical_deg: f64,
-    pub diagonal_deg: f64,
+    pub horizontal_deg: Option<f64>,
+    pub vertical_deg: Option<f64>,
+    pub diagonal_deg: Option<f64>,
 }
 
 fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     a.cross(b).norm().atan2(a.dot(b))
 }
 
-pub fn field_of_view(model: &CameraModel) -> Result<FieldOfView, ValidateError> {
+pub fn field_of_view(model: &CameraModel) -> FieldOfView {
     let (w, h) = (model.imager_size.0 as f64, model.imager_size.1 as f64);
     let (cx, cy) = model.principal_point();
-    let un = |x: f64, y: f64| -> Result<Vector3<f64>, ValidateError> {
+    let un = |x: f64, y: f64| -> Option<Vector3<f64>> {
         let v = model.unproject(&Vector2::new(x, y));
-        if v.iter().all(|c| c.is_finite()) {
-            Ok(v)
-        } else {
-            Err(ValidateError::Invalid(format!(
-                "{}: pixel ({x}, {y}) at the imager edge does not unproject",
-                model.lens.name()
-            )))
-        }
+        v.iter().all(|c| c.is_finite()).then_some(v)
     };
-    let deg = |a: f64| a.to_degrees();
-    Ok(FieldOfView {
-        horizontal_deg: deg(angle_between(&un(-0.5, cy)?, &un(w - 0.5, cy)?)),
-        vertical_deg: deg(angle_between(&un(cx, -0.5)?, &un(cx, h - 0.5)?)),
-        diagonal_deg: deg(angle_between(&un(-0.5, -0.5)?, &un(w - 0.5, h - 0.5)?)),
-    })
+    let fov = |a: Option<Vector3<f64>>, b: Option<Vector3<f64>>| {
+        Some(angle_between(&a?, &b?).to_degrees())
+    };
+    FieldOfView {
+        horizontal_deg: fov(un(-0.5, cy), un(w - 0.5, cy)),
+        vertical_deg: fov(un(cx, -0.5), un(cx, h - 0.5)),
+        diagonal_deg: fov(un(-0.5, -0.5), un(w - 0.5, h - 0.5)),
+    }
 }
 
 /// A scalar sampled on a regular grid of pixel positions spanning the imager, pixel centres
@@ -722,12 +718,12 @@ mod tests {
     #[test]
     fn pinhole_field_of_view_is_analytic() {
         let m = pinhole(RigidTransform::identity());
-        let fov = field_of_view(&m).unwrap();
+        let fov = field_of_view(&m);
         let want = 2.0 * (360.0f64 / 1000.0).atan().to_degrees();
-        assert!((fov.horizontal_deg - want).abs() < 1e-9, "{fov:?}");
+        assert!((fov.horizontal_deg.unwrap() - want).abs() < 1e-9, "{fov:?}");
         let want_v = 2.0 * (270.0f64 / 1001.0).atan().to_degrees();
-        assert!((fov.vertical_deg - want_v).abs() < 1e-9);
-        assert!(fov.diagonal_deg > fov.horizontal_deg);
+        assert!((fov.vertical_deg.unwrap() - want_v).abs() < 1e-9);
+        assert!(fov.diagonal_deg.unwrap() > fov.horizontal_deg.unwrap());
         // No distortion anywhere.
         assert!(distortion_magnitude(&m, 30).max() < 1e-9);
     }

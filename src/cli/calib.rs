@@ -354,12 +354,16 @@ pub fn show(
         centre.z,
         m.rt_cam_ref.rotation.angle().to_degrees()
     );
-    let fov = validate::field_of_view(m).context("field of view")?;
+    let fov = validate::field_of_view(m);
+    let deg = |v: Option<f64>| match v {
+        Some(d) => format!("{d:.3} deg"),
+        None => "n/a (edge does not unproject)".to_string(),
+    };
     say!(
-        "field of view horizontal {:.3} deg, vertical {:.3} deg, diagonal {:.3} deg",
-        fov.horizontal_deg,
-        fov.vertical_deg,
-        fov.diagonal_deg
+        "field of view horizontal {}, vertical {}, diagonal {}",
+        deg(fov.horizontal_deg),
+        deg(fov.vertical_deg),
+        deg(fov.diagonal_deg)
     );
     let dist = validate::distortion_magnitude(m, 180);
     say!(

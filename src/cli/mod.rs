@@ -45,6 +45,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 mod bench;
 mod calib;
+mod demo;
 mod flow;
 mod rig;
-mod demo;
