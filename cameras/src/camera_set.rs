@@ -23,6 +23,17 @@ pub enum CameraSetError {
     UnknownCamera(String),
     #[error("camera '{0}' is already in the camera set")]
     DuplicateCamera(String),
+    #[error("camera '{camera}': frame {frame} is outside its plates' range {first}-{last}")]
+    FrameOutOfRange {
+        camera: String,
+        frame: i64,
+        first: i64,
+        last: i64,
+    },
+    #[error("camera '{0}' has no plate sequence")]
+    NoPlates(String),
+    #[error(transparent)]
+    Plate(#[from] crate::plate::PlateError),
     #[error("frame range {first}..={last} is empty")]
     EmptyRange { first: i64, last: i64 },
 }
@@ -237,6 +248,26 @@ impl CameraSet {
         self.cameras.is_empty()
     }
 
+    /// One frame's plate of one camera, in its own sample type.
+    pub fn read_plate(&self, name: &str, frame: i64) -> Result<crate::Plate, CameraSetError> {
+        let cam = self.get(name)?;
+        let seq = cam
+            .plates
+            .as_ref()
+            .ok_or_else(|| CameraSetError::NoPlates(name.to_string()))?;
+        if !seq.frames().contains(&frame) {
+            return Err(CameraSetError::FrameOutOfRange {
+                camera: name.to_string(),
+                frame,
+                first: seq.first,
+                last: seq.last,
+            });
+        }
+        Ok(crate::Plate::read(
+            &self.root.join(seq.pattern.path(frame)),
+        )?)
+    }
+
     /// One camera's plate paths, checking every frame exists on disk.
     pub fn plate_paths(&self, name: &str) -> Result<Vec<(i64, PathBuf)>, CameraSetError> {
         let cam = self.get(name)?;
@@ -340,5 +371,11 @@ mod tests {
             "{e}"
         );
         assert!(PlateSequence::new(PlatePattern::parse("x%d").unwrap(), 5, 4).is_err());
+        // The empty files are not images: the error names the plate.
+        let e = set2.read_plate("cam0", 1001).unwrap_err().to_string();
+        assert!(e.contains("p.1001.exr"), "{e}");
+        let e = set2.read_plate("cam0", 999).unwrap_err().to_string();
+        assert!(e.contains("outside") && e.contains("1001-1005"), "{e}");
+        assert!(set2.read_plate("cam9", 1001).is_err());
     }
 }
