@@ -8,7 +8,8 @@
 
 use thiserror::Error;
 
-use super::crop::Similarity2;
+use super::crop::{Border, CropError, FaceCrop, FloatImage, Similarity2};
+use super::tensor::{EngineError, Tensor, TensorEngine};
 
 /// Detector input side in pixels.
 pub const INPUT_SIZE: usize = 128;
@@ -31,6 +32,12 @@ pub mod keypoint {
 
 #[derive(Debug, Error)]
 pub enum DetectorError {
+    #[error(transparent)]
+    Crop(#[from] CropError),
+    #[error(transparent)]
+    Engine(#[from] EngineError),
+    #[error("{model}: {detail}")]
+    Model { model: String, detail: String },
     #[error("detector output has {got} values, expected {expected} ({what})")]
     BadOutputSize {
         what: &'static str,
@@ -355,9 +362,142 @@ impl BlazeFaceDecoder {
     }
 }
 
+/// BlazeFace on a whole plate: letterbox to 128x128 (zero border), run, decode, suppress, and map
+/// the detections to plate pixels.
+pub struct FaceDetector<E: TensorEngine> {
+    pub engine: E,
+    pub decoder: BlazeFaceDecoder,
+    regressors_ix: usize,
+    logits_ix: usize,
+}
+
+impl<E: TensorEngine> FaceDetector<E> {
+    /// Wraps an engine with BlazeFace's interface (input [1,128,128,3] in -1..1, outputs
+    /// 896x16 regressors and 896 logits).
+    pub fn new(engine: E) -> Result<Self, DetectorError> {
+        let bad = |detail: String| DetectorError::Model {
+            model: engine.name().to_string(),
+            detail,
+        };
+        if engine.input_shape() != [1, INPUT_SIZE, INPUT_SIZE, 3] {
+            return Err(bad(format!(
+                "input {:?} is not BlazeFace's [1,128,128,3]",
+                engine.input_shape()
+            )));
+        }
+        let sizes: Vec<usize> = engine
+            .output_shapes()
+            .iter()
+            .map(|s| s.iter().product())
+            .collect();
+        let reg = sizes.iter().position(|&n| n == NUM_ANCHORS * NUM_COORDS);
+        let log = sizes.iter().position(|&n| n == NUM_ANCHORS);
+        match (reg, log) {
+            (Some(regressors_ix), Some(logits_ix)) => Ok(FaceDetector {
+                engine,
+                decoder: BlazeFaceDecoder::default(),
+                regressors_ix,
+                logits_ix,
+            }),
+            _ => Err(bad(format!(
+                "outputs of sizes {sizes:?} are not BlazeFace's (14336, 896)"
+            ))),
+        }
+    }
+
+    /// Faces in a plate (RGB, 0..255), best first, in plate pixels.
+    pub fn detect(&self, plate: &FloatImage) -> Result<Vec<Detection>, DetectorError> {
+        if plate.channels != 3 {
+            return Err(DetectorError::Model {
+                model: self.engine.name().to_string(),
+                detail: format!("needs an RGB image, got {} channels", plate.channels),
+            });
+        }
+        let letterbox = FaceCrop::letterbox(plate.width, plate.height);
+        let input = letterbox
+            .resampler(plate.width, plate.height, 3, INPUT_SIZE, Border::Zero)?
+            .apply(plate)?;
+        let x = Tensor {
+            shape: vec![1, INPUT_SIZE, INPUT_SIZE, 3],
+            data: input.data.iter().map(|v| v / 127.5 - 1.0).collect(),
+        };
+        let outs = self.engine.forward(&x)?;
+        let dets = self
+            .decoder
+            .detections(&outs[self.regressors_ix].data, &outs[self.logits_ix].data)?;
+        let to_plate = letterbox.crop_to_plate(INPUT_SIZE);
+        Ok(dets
+            .iter()
+            .map(|d| d.to_plate(&to_plate, INPUT_SIZE))
+            .collect())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An engine answering every input with one fixed detection.
+    struct OneFace {
+        anchor: usize,
+        raw: [f32; 4],
+    }
+
+    impl TensorEngine for OneFace {
+        fn name(&self) -> &str {
+            "one-face"
+        }
+        fn input_shape(&self) -> Vec<usize> {
+            vec![1, 128, 128, 3]
+        }
+        fn output_shapes(&self) -> Vec<Vec<usize>> {
+            vec![vec![1, 896, 16], vec![1, 896, 1]]
+        }
+        fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>, EngineError> {
+            assert!(x.data.iter().all(|v| (-1.0..=1.0).contains(v)));
+            let anchors = generate_anchors(&AnchorOptions::short_range());
+            let (reg, logit) = raw_for(&anchors, &[(self.anchor, self.raw, 4.0)]);
+            Ok(vec![
+                Tensor::new(vec![1, 896, 16], reg)?,
+                Tensor::new(vec![1, 896, 1], logit)?,
+            ])
+        }
+        fn jvp(
+            &self,
+            _: &Tensor,
+            _: &Tensor,
+        ) -> Result<crate::networks::tensor::TensorJvp, EngineError> {
+            unreachable!("the detector takes no derivatives")
+        }
+    }
+
+    #[test]
+    fn detector_maps_detections_through_the_letterbox() {
+        // A 256x128 plate letterboxes into a 256-px square centred on it, 2 plate px per input px.
+        let det = FaceDetector::new(OneFace {
+            anchor: 600,
+            raw: [0.0, 0.0, 32.0, 16.0],
+        })
+        .unwrap();
+        let plate = FloatImage::zeros(256, 128, 3);
+        let d = det.detect(&plate).unwrap();
+        assert_eq!(d.len(), 1);
+        let a = det.decoder.anchors[600];
+        // normalised centre a.x, a.y -> input pixel a*128 - 0.5 -> plate: letterbox square spans
+        // x in [-0.5, 255.5], y in [-64.5, 191.5]
+        let c = d[0].bbox.centre();
+        assert!(
+            (c[0] as f64 - (a.x as f64 * 256.0 - 0.5)).abs() < 1e-3,
+            "{c:?}"
+        );
+        assert!(
+            (c[1] as f64 - (a.y as f64 * 256.0 - 64.5)).abs() < 1e-3,
+            "{c:?}"
+        );
+        assert!((d[0].bbox.width() - 64.0).abs() < 1e-3);
+        assert!((d[0].bbox.height() - 32.0).abs() < 1e-3);
+        assert!(det.detect(&FloatImage::zeros(8, 8, 1)).is_err());
+    }
 
     #[test]
     fn short_range_anchor_count_and_ends() {

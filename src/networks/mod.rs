@@ -4,3 +4,4 @@ pub mod crop;
 pub mod detector;
 pub mod flow;
 pub mod landmarks;
+pub mod tensor;

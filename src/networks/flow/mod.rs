@@ -4,6 +4,7 @@
 //! pixels, `u` right and `v` down (docs/conventions.md, section "Pixels").
 
 pub mod dis;
+pub mod onnx;
 pub mod viz;
 
 use std::path::{Path, PathBuf};

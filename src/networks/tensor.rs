@@ -1,0 +1,59 @@
+//! The narrow interface the detector, landmark and flow wrappers need from an execution engine:
+//! a single-input network's outputs and its forward-mode JVP, on plain f32 tensors. The tract
+//! engine (`engine.rs`) implements it; tests may plug in networks with known derivatives.
+
+use thiserror::Error;
+
+/// A dense row-major f32 tensor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+impl Tensor {
+    pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Result<Self, EngineError> {
+        let n: usize = shape.iter().product();
+        if n != data.len() {
+            return Err(EngineError {
+                model: "tensor".into(),
+                detail: format!("shape {shape:?} needs {n} values, got {}", data.len()),
+            });
+        }
+        Ok(Tensor { shape, data })
+    }
+
+    /// Entry `k` of the leading (batch) axis, flattened.
+    pub fn batch_entry(&self, k: usize) -> &[f32] {
+        let n: usize = self.shape[1..].iter().product();
+        &self.data[k * n..(k + 1) * n]
+    }
+}
+
+#[derive(Debug, Error)]
+#[error("{model}: {detail}")]
+pub struct EngineError {
+    pub model: String,
+    pub detail: String,
+}
+
+/// N(x) and dN/dx · T_k for P tangents.
+#[derive(Clone, Debug)]
+pub struct TensorJvp {
+    /// In the network's output order, batch 1.
+    pub outputs: Vec<Tensor>,
+    /// Output i's tangents, shape `[P, output i's shape without its batch axis]`.
+    pub tangents: Vec<Tensor>,
+}
+
+/// A single-input network with exact forward-mode derivatives.
+pub trait TensorEngine {
+    fn name(&self) -> &str;
+    /// Batch-1 input shape.
+    fn input_shape(&self) -> Vec<usize>;
+    /// Batch-1 output shapes.
+    fn output_shapes(&self) -> Vec<Vec<usize>>;
+    fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>, EngineError>;
+    /// `tangents` has shape `[P, input shape without its batch axis]`.
+    fn jvp(&self, x: &Tensor, tangents: &Tensor) -> Result<TensorJvp, EngineError>;
+}
