@@ -21,6 +21,11 @@ pub enum Command {
     /// Inspect and validate camera calibrations.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// Fetch, list and verify the pinned pretrained networks.
+    #[command(subcommand)]
+    Models(models::ModelsCommand),
+    /// Detect faces and their landmarks in images (BlazeFace + FaceMesh or a heatmap model).
+    Landmarks(landmarks::LandmarksArgs),
     /// Dense optical flow between two images (OpenCV DIS).
     Flow(flow::FlowArgs),
 }
@@ -28,9 +33,13 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Calib(c) => calib::run(c),
+        Command::Models(c) => models::run(c),
+        Command::Landmarks(a) => landmarks::run(a),
         Command::Flow(a) => flow::run(a),
     }
 }
 
 mod calib;
+mod models;
 mod flow;
+mod landmarks;

@@ -433,6 +433,18 @@ impl<E: TensorEngine> FaceDetector<E> {
     }
 }
 
+impl FaceDetector<super::engine::Network> {
+    /// The pinned BlazeFace from the store (fetched by `facesolve models fetch`).
+    pub fn load(store: &super::store::ModelStore) -> Result<Self, DetectorError> {
+        let net = super::engine::Network::from_store(store, super::store::ModelId::BlazeFace)
+            .map_err(|e| DetectorError::Model {
+                model: "BlazeFace".into(),
+                detail: e.to_string(),
+            })?;
+        Self::new(net)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -541,6 +541,28 @@ impl<E: TensorEngine> LandmarkNetwork for HeatmapLandmarks<E> {
     }
 }
 
+/// Loaders for the tract engine.
+impl FaceMeshLandmarks<super::engine::Network> {
+    /// The pinned FaceMesh from the store (fetched by `facesolve models fetch`).
+    pub fn load(store: &super::store::ModelStore) -> Result<Self, LandmarkError> {
+        let net = super::engine::Network::from_store(store, super::store::ModelId::FaceMesh)
+            .map_err(|e| model_err("FaceMesh", e.to_string()))?;
+        Self::new(net)
+    }
+}
+
+impl HeatmapLandmarks<super::engine::Network> {
+    /// The configured ONNX model, linearised into the store's cache on first use.
+    pub fn load(
+        store: &super::store::ModelStore,
+        config: HeatmapConfig,
+    ) -> Result<Self, LandmarkError> {
+        let net = super::engine::Network::from_onnx(store, &config.onnx)
+            .map_err(|e| model_err(&config.onnx.display().to_string(), e.to_string()))?;
+        Self::new(net, config)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -57,3 +57,52 @@ pub trait TensorEngine {
     /// `tangents` has shape `[P, input shape without its batch axis]`.
     fn jvp(&self, x: &Tensor, tangents: &Tensor) -> Result<TensorJvp, EngineError>;
 }
+
+fn engine_error(model: &str, e: impl std::fmt::Display) -> EngineError {
+    EngineError {
+        model: model.into(),
+        detail: e.to_string(),
+    }
+}
+
+fn to_tensor(a: &super::ndarray::ArrayD<f32>) -> Tensor {
+    Tensor {
+        shape: a.shape().to_vec(),
+        data: a.iter().copied().collect(),
+    }
+}
+
+/// The tract engine with its linearised graph.
+impl TensorEngine for super::engine::Network {
+    fn name(&self) -> &str {
+        self.forward.name()
+    }
+    fn input_shape(&self) -> Vec<usize> {
+        super::engine::Network::input_shape(self).to_vec()
+    }
+    fn output_shapes(&self) -> Vec<Vec<usize>> {
+        self.forward.output_shapes().to_vec()
+    }
+    fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>, EngineError> {
+        let name = self.forward.name();
+        let v = super::ndarray::ArrayViewD::from_shape(super::ndarray::IxDyn(&x.shape), &x.data)
+            .map_err(|e| engine_error(name, e))?;
+        let outs = super::engine::Network::forward(self, v).map_err(|e| engine_error(name, e))?;
+        Ok(outs.iter().map(to_tensor).collect())
+    }
+    fn jvp(&self, x: &Tensor, tangents: &Tensor) -> Result<TensorJvp, EngineError> {
+        let name = self.forward.name();
+        let v = super::ndarray::ArrayViewD::from_shape(super::ndarray::IxDyn(&x.shape), &x.data)
+            .map_err(|e| engine_error(name, e))?;
+        let t = super::ndarray::ArrayViewD::from_shape(
+            super::ndarray::IxDyn(&tangents.shape),
+            &tangents.data,
+        )
+        .map_err(|e| engine_error(name, e))?;
+        let j = super::engine::Network::jvp(self, v, t).map_err(|e| engine_error(name, e))?;
+        Ok(TensorJvp {
+            outputs: j.outputs.iter().map(to_tensor).collect(),
+            tangents: j.tangents.iter().map(to_tensor).collect(),
+        })
+    }
+}

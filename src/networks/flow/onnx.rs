@@ -217,3 +217,16 @@ impl<E: TensorEngine> OpticalFlow for OnnxFlow<E> {
         Ok(self.to_field(&out[0].data))
     }
 }
+
+impl OnnxFlow<crate::networks::engine::Network> {
+    /// Any ONNX flow model (linearised into the store's cache on first use).
+    pub fn load(
+        store: &crate::networks::store::ModelStore,
+        onnx: &std::path::Path,
+        input_range: (f32, f32),
+    ) -> Result<Self, FlowError> {
+        let net = crate::networks::engine::Network::from_onnx(store, onnx)
+            .map_err(|e| FlowError::Engine(e.to_string()))?;
+        Self::new(net, input_range)
+    }
+}
