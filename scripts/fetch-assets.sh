@@ -59,3 +59,16 @@ fetch_astronaut() {
 fetch_models
 fetch_astronaut
 fetch_canonical_face_mesh
+
+# Tiny ONNX heatmap and flow models for the heatmap-landmark and ONNX-flow tests (written with the
+# converter venv's onnx package; deterministic, so regenerating gives the same bytes).
+make_test_models() {
+    local py="$cache_root/venv/bin/python"
+    local dir="$cache_root/fixtures"
+    mkdir -p "$dir"
+    local here; here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+    "$py" "$here/tests/fixtures/make_heatmap_model.py" "$dir/heatmap_tiny.onnx" >/dev/null
+    "$py" "$here/tests/fixtures/make_flow_model.py" "$dir/flow_tiny.onnx" >/dev/null
+}
+
+make_test_models

@@ -36,6 +36,8 @@ pub enum Command {
     Models(models::ModelsCommand),
     /// Render a rig through a camera; --check-gradients verifies the renderer's derivatives.
     Render(render::RenderArgs),
+    /// Detect faces and their landmarks in images (BlazeFace + FaceMesh or a heatmap model).
+    Landmarks(landmarks::LandmarksArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -47,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Models(c) => models::run(c),
         Command::Render(a) => render::run(a),
+        Command::Landmarks(a) => landmarks::run(a),
     }
 }
 
@@ -54,6 +57,7 @@ mod bench;
 mod calib;
 mod demo;
 mod flow;
+mod landmarks;
 mod models;
 mod render;
 mod rig;

@@ -1,7 +1,7 @@
-//! The deep energies' networks: model store, tract execution, exact forward-mode JVPs, the
-//! detector and its crop, landmark networks, and plate optical flow.
-//! See docs/architecture.md (networks row) and docs/conventions.md (sections "Network inputs"
-//! and "Crops and landmarks").
+//! The deep energies' networks: model store, tract execution, exact forward-mode JVPs; the
+//! detector, crops, landmark wrappers and plate optical flow around them.
+//! See docs/architecture.md (networks row) and docs/conventions.md (sections "Network inputs",
+//! "Crops and landmarks").
 
 pub mod blazeface;
 pub mod crop;
@@ -13,6 +13,7 @@ pub mod jvp;
 pub mod landmarks;
 pub mod reference;
 pub mod store;
+pub mod tensor;
 
 pub use engine::{Network, NetworkError, OnnxModel, ndarray};
 pub use jvp::{Jvp, JvpCheck, JvpModel, check_jvp, check_jvp_with, test_tangents};
