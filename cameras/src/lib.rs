@@ -6,9 +6,11 @@
 pub mod camera_set;
 pub mod example_rig;
 pub mod plate;
+pub mod shoot;
 pub mod undistort;
 pub mod validate;
 
 pub use camera_set::{CameraSet, CameraSetError, PlatePattern, PlateSequence, ShootCamera};
 pub use plate::{ColorEncoding, LinearImage, Plate, PlateData, PlateError, SampleType};
+pub use shoot::{Shoot, ShootError, ShootManifest};
 pub use undistort::{FovPolicy, Interpolation, UndistortError, Undistorter};

@@ -463,7 +463,12 @@ fn write_exr(p: &Plate, path: &Path) -> Result<(), String> {
     let layer = Layer::new(
         (p.width as usize, p.height as usize),
         LayerAttributes::default(),
-        Encoding::FAST_LOSSLESS,
+        // Increasing line order: chunks compressed in parallel are still written in order, so
+        // the same pixels always give the same file.
+        Encoding {
+            line_order: LineOrder::Increasing,
+            ..Encoding::FAST_LOSSLESS
+        },
         AnyChannels::sort(list),
     );
     Image::from_layer(layer)

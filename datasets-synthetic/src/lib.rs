@@ -1,1 +1,466 @@
-//! Synthetic shoots with ground truth (issue: datasets-synthetic). Not yet built.
+//! Synthetic witness-camera shoots with ground-truth matchmoves (issue 6): seeded camera rigs,
+//! a seeded performance of the demo rig, plates rendered through the written lens models with
+//! motion blur, noise and the cameras' photometric differences, and the ground truth the
+//! solver is scored against. Formats: docs/shoot.md; conventions: docs/conventions.md,
+//! "Synthetic shoots"; the crate layout: docs/architecture.md.
+
+pub mod cameras;
+pub mod performance;
+pub mod plates;
+pub mod truth;
+
+use std::path::{Path, PathBuf};
+
+use facesolve::mesh::TriangleMesh;
+use facesolve::render::{
+    Albedo, Background, MeshTopology, Render, RenderOptions, Renderer, RgbImage, Scene,
+};
+use facesolve::rig::{DemoOptions, Pose, Rig, RigParams};
+use facesolve_calib::RigidTransform;
+use facesolve_cameras::shoot::{CameraEntry, MatchmoveInfo, RigInfo, ShootInfo};
+use facesolve_cameras::{ColorEncoding, LinearImage, Plate, SampleType, ShootManifest};
+use nalgebra::{Vector2, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use performance::Performance;
+use plates::{Photometry, PlateCamera};
+use truth::{TruthFile, TruthFrame};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    #[error("{path}: {error}")]
+    Io {
+        path: PathBuf,
+        error: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+    #[error("camera {0}")]
+    Camera(String),
+    #[error("options: {0}")]
+    Options(String),
+    #[error(transparent)]
+    Rig(#[from] facesolve::rig::RigError),
+    #[error(transparent)]
+    Render(#[from] facesolve::render::RenderError),
+    #[error(transparent)]
+    Plate(#[from] facesolve_cameras::PlateError),
+    #[error(transparent)]
+    Calib(#[from] facesolve_calib::CalibError),
+    #[error(transparent)]
+    Shoot(#[from] facesolve_cameras::ShootError),
+}
+
+impl SynthError {
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
+        Self::Io {
+            path: path.to_path_buf(),
+            error,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// Two OPENCV8 witness cameras.
+    StereoWitness,
+    /// The witness pair plus a wide splined camera.
+    TriRig,
+    /// One OPENCV8 camera.
+    Mono,
+}
+
+impl Preset {
+    pub fn parse(s: &str) -> Result<Self, SynthError> {
+        match s {
+            "stereo-witness" => Ok(Self::StereoWitness),
+            "tri-rig" => Ok(Self::TriRig),
+            "mono" => Ok(Self::Mono),
+            _ => Err(SynthError::Options(format!(
+                "unknown preset '{s}' (stereo-witness, tri-rig, mono)"
+            ))),
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::StereoWitness => "stereo-witness",
+            Self::TriRig => "tri-rig",
+            Self::Mono => "mono",
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct SynthOptions {
+    pub preset: Preset,
+    pub frames: u32,
+    pub first_frame: i64,
+    pub seed: u64,
+    pub size: (u32, u32),
+    pub fps: f64,
+    /// Renders per frame across the 180-degree shutter (1 = no motion blur).
+    pub shutter_samples: u32,
+    /// Undistorted render resolution over the plate's, at the image centre.
+    pub supersample: f64,
+    /// Loop subdivision levels of the plate rig (the solver's rig is `demo`, level 0).
+    pub plate_subdivisions: u32,
+    /// Sensor noise on (off gives clean plates, for tests of geometry).
+    pub noise: bool,
+}
+
+impl SynthOptions {
+    pub fn new(preset: Preset, frames: u32, seed: u64, size: (u32, u32)) -> Self {
+        Self {
+            preset,
+            frames,
+            first_frame: 1,
+            seed,
+            size,
+            fps: 24.0,
+            shutter_samples: 3,
+            supersample: if size.0 > 1920 { 1.5 } else { 2.0 },
+            plate_subdivisions: 1,
+            noise: true,
+        }
+    }
+
+    fn check(&self) -> Result<(), SynthError> {
+        let bad = |m: &str| Err(SynthError::Options(m.to_string()));
+        if self.frames == 0 {
+            return bad("--frames must be at least 1");
+        }
+        if self.size.0 < 64 || self.size.1 < 48 || self.size.0 > 8192 || self.size.1 > 8192 {
+            return bad("--size must be between 64x48 and 8192x8192");
+        }
+        if self.shutter_samples == 0 || self.shutter_samples > 32 {
+            return bad("shutter samples must be 1..=32");
+        }
+        if !(1.0..=4.0).contains(&self.supersample) {
+            return bad("supersampling must be 1..=4");
+        }
+        if !(self.fps > 0.0 && self.fps.is_finite()) {
+            return bad("fps must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// The solver's rig spec written to shoot.toml (the plate rig is a finer variant of it).
+pub const SOLVER_RIG: &str = "demo";
+
+/// Everything needed to make a shoot's files, built once from the options.
+pub struct Generator {
+    pub options: SynthOptions,
+    pub cameras: Vec<PlateCamera>,
+    pub performance: Performance,
+    pub plate_rig: Rig,
+    /// Reference camera frame from the staging frame (see `cameras::Staging`).
+    pub ref_from_staging: RigidTransform,
+    /// Per-vertex identity offsets of the plate rig, rig frame, metres.
+    identity_offsets: Vec<Vector3<f64>>,
+    topology: MeshTopology,
+    albedo: Albedo,
+    lower_face: Vector3<f64>,
+}
+
+/// A smooth per-vertex offset field (a few millimetres), so the plate actor is not the solver's
+/// rig: the solver must not be tested on its own model (no inverse crime).
+fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
+    use rand::RngExt;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1D_E417);
+    let waves: Vec<(Vector3<f64>, Vector3<f64>, f64)> = (0..6)
+        .map(|_| {
+            let mut u = || rng.random::<f64>() * 2.0 - 1.0;
+            let k = Vector3::new(u(), u(), u()).normalize() * (30.0 + 30.0 * u().abs());
+            let a = Vector3::new(u(), u(), u()) * 0.0008;
+            (k, a, u() * 3.14)
+        })
+        .collect();
+    rig.neutral()
+        .iter()
+        .map(|p| {
+            waves
+                .iter()
+                .map(|(k, a, ph)| a * (k.dot(p) + ph).sin())
+                .sum()
+        })
+        .collect()
+}
+
+impl Generator {
+    pub fn new(options: SynthOptions) -> Result<Self, SynthError> {
+        options.check()?;
+        let staging = cameras::stage(options.preset, options.size, options.seed)?;
+        let plate_rig = Rig::demo(&DemoOptions {
+            subdivisions: options.plate_subdivisions,
+            ..DemoOptions::default()
+        })?;
+        let mut rng = ChaCha8Rng::seed_from_u64(options.seed ^ 0x0F07_0E7E);
+        let wall = staging.actor_distance + 1.6;
+        let cams = staging
+            .cameras
+            .iter()
+            .map(|c| {
+                let ph = Photometry::seeded(&mut rng);
+                PlateCamera::new(
+                    &c.name,
+                    c.model.clone(),
+                    options.supersample,
+                    ph,
+                    &staging.ref_from_staging,
+                    wall,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let last = options.first_frame + options.frames as i64 - 1;
+        let performance = Performance::new(
+            options.seed,
+            options.first_frame,
+            last,
+            options.fps,
+            staging.actor_distance,
+            plate_rig.blendshape_names(),
+        );
+        let albedo = Albedo::PerVertex(
+            plate_rig
+                .vertex_albedo()
+                .ok_or_else(|| SynthError::Options("the plate rig has no vertex albedo".into()))?
+                .iter()
+                .map(|c| [c.x as f64, c.y as f64, c.z as f64])
+                .collect(),
+        );
+        let (lo, hi) = plate_rig.bounds();
+        let lower_face = Vector3::new(0.5 * (lo.x + hi.x), lo.y + 0.22 * (hi.y - lo.y), hi.z);
+        Ok(Self {
+            identity_offsets: identity_offsets(&plate_rig, options.seed),
+            topology: MeshTopology::new(plate_rig.triangles()),
+            cameras: cams,
+            performance,
+            ref_from_staging: staging.ref_from_staging,
+            albedo,
+            lower_face,
+            plate_rig,
+            options,
+        })
+    }
+
+    pub fn frames(&self) -> std::ops::RangeInclusive<i64> {
+        self.performance.first..=self.performance.last
+    }
+
+    /// Ground-truth parameters at a (fractional) frame, head pose in the reference frame.
+    pub fn params(&self, frame: f64) -> RigParams {
+        let mut p = self
+            .performance
+            .params_staging(frame, self.plate_rig.blendshape_names().len());
+        let r = self.ref_from_staging.rotation.matrix() * p.pose.matrix();
+        let mut e = facesolve::rig::EulerXyz::from_matrix(&r);
+        // A face looking at the cameras has rot_x near pi; keep it in [0, 2 pi) so the curves
+        // do not wrap at +-pi (docs/conventions.md, "Synthetic shoots").
+        if e.x < 0.0 {
+            e.x += std::f64::consts::TAU;
+        }
+        p.pose = Pose {
+            rotation: e,
+            translation: self.ref_from_staging.apply(&p.pose.translation),
+        };
+        p
+    }
+
+    /// The plate actor's mesh (finer rig plus identity offsets), reference frame.
+    pub fn plate_mesh(&self, p: &RigParams) -> Result<TriangleMesh, SynthError> {
+        let mut rig_frame = self.plate_rig.evaluate_rig_frame(p)?;
+        for (x, d) in rig_frame.iter_mut().zip(&self.identity_offsets) {
+            *x += d;
+        }
+        let r = p.pose.matrix();
+        Ok(TriangleMesh {
+            positions: rig_frame
+                .iter()
+                .map(|x| r * x + p.pose.translation)
+                .collect(),
+            triangles: self.plate_rig.triangles().to_vec(),
+            uvs: self.plate_rig.uvs().map(<[_]>::to_vec),
+        })
+    }
+
+    /// The undistorted high-resolution image of camera `cam` at `frame`, averaged over the
+    /// shutter, and the render of the shutter's middle sample when the sample count is odd.
+    pub fn render_hi(
+        &self,
+        cam: usize,
+        frame: i64,
+    ) -> Result<(RgbImage, Option<Render>), SynthError> {
+        let c = &self.cameras[cam];
+        let ev = self.performance.events(frame);
+        let lighting = plates::plate_lighting(&self.ref_from_staging, ev.relit);
+        let background = Background::Image(c.background.clone());
+        let renderer = Renderer::new(c.hi, RenderOptions::default());
+        let n = self.options.shutter_samples;
+        let mut acc = RgbImage::filled(c.hi.width, c.hi.height, [0.0; 3]);
+        let mut middle = None;
+        for s in 0..n {
+            // 180-degree shutter: half a frame interval centred on the frame.
+            let dt = ((s as f64 + 0.5) / n as f64 - 0.5) * 0.5;
+            let p = self.params(frame as f64 + dt);
+            let mesh = self.plate_mesh(&p)?;
+            let scene = Scene {
+                mesh: &mesh,
+                topology: &self.topology,
+                albedo: &self.albedo,
+                lighting: &lighting,
+                background: &background,
+            };
+            let r = renderer.render(&scene)?;
+            for (a, v) in acc.pixels.iter_mut().zip(&r.image.pixels) {
+                for k in 0..3 {
+                    a[k] += v[k] / n as f64;
+                }
+            }
+            if n % 2 == 1 && s == n / 2 {
+                middle = Some(r);
+            }
+        }
+        Ok((acc, middle))
+    }
+
+    /// The plate of camera `cam` at `frame`, linear light, interleaved RGB.
+    pub fn plate(&self, cam: usize, frame: i64) -> Result<LinearImage, SynthError> {
+        let c = &self.cameras[cam];
+        let (hi, _) = self.render_hi(cam, frame)?;
+        let mut img = c.resample(&hi);
+        let (w, h) = c.model.imager_size;
+        if self.performance.events(frame).occluded {
+            let p = self.params(frame as f64);
+            let world = |x: &Vector3<f64>| c.model.project_reference(&p.pose.apply(x));
+            let q = world(&self.lower_face);
+            let q2 = world(&(self.lower_face + Vector3::new(0.05, 0.0, 0.0)));
+            composite_if_finite(&mut img, w, h, q, (q2 - q).norm() / 0.05);
+        }
+        let data = c.develop(
+            &img,
+            noise_seed(self.options.seed, cam, frame),
+            self.options.noise,
+        );
+        Ok(LinearImage {
+            width: w,
+            height: h,
+            channels: 3,
+            data,
+        })
+    }
+
+    /// Writes the whole shoot under `out` (layout in docs/shoot.md). `progress` is called once
+    /// per finished frame.
+    pub fn write(&self, out: &Path, progress: &(dyn Fn() + Sync)) -> Result<(), SynthError> {
+        let mkdir = |p: &Path| std::fs::create_dir_all(p).map_err(|e| SynthError::io(p, e));
+        mkdir(&out.join("cameras"))?;
+        let mut entries = Vec::new();
+        for c in &self.cameras {
+            mkdir(&out.join("plates").join(&c.name))?;
+            let rel = PathBuf::from(format!("cameras/{}.cameramodel", c.name));
+            c.model.write(&out.join(&rel))?;
+            entries.push(CameraEntry {
+                name: c.name.clone(),
+                model: rel,
+                plates: format!("plates/{}/plate.%04d.exr", c.name),
+                plates_srgb: Some(format!("plates/{}/plate.%04d.png", c.name)),
+            });
+        }
+        let frames: Vec<i64> = self.frames().collect();
+        frames
+            .par_iter()
+            .try_for_each(|&f| -> Result<(), SynthError> {
+                for (i, c) in self.cameras.iter().enumerate() {
+                    let img = self.plate(i, f)?;
+                    let dir = out.join("plates").join(&c.name);
+                    Plate::from_linear_f32(&img, SampleType::F16, ColorEncoding::Linear)?
+                        .write(&dir.join(format!("plate.{f:04}.exr")))?;
+                    Plate::from_linear_f32(&img, SampleType::U8, ColorEncoding::Srgb)?
+                        .write(&dir.join(format!("plate.{f:04}.png")))?;
+                }
+                progress();
+                Ok(())
+            })?;
+        let names = self.plate_rig.blendshape_names().to_vec();
+        let mut truth = Vec::new();
+        for &f in &frames {
+            let p = self.params(f as f64);
+            let ev = self.performance.events(f);
+            truth.push(TruthFrame::from_params(
+                f,
+                &p,
+                &names,
+                (ev.occluded, ev.fast_turn, ev.relit),
+            ));
+        }
+        let poses: Vec<(i64, Pose)> = truth.iter().map(|t| (t.frame, t.pose())).collect();
+        truth::write_chan(&out.join("matchmove.chan"), &poses)?;
+        truth::write_chan(
+            &out.join("artist_matchmove.chan"),
+            &truth::artist_poses(&poses, self.options.fps, self.options.seed),
+        )?;
+        let file = TruthFile {
+            fps: self.options.fps,
+            reference_camera: self.cameras[0].name.clone(),
+            rig: SOLVER_RIG.into(),
+            frames: truth,
+        };
+        let json_path = out.join("matchmove.json");
+        let json = serde_json::to_string_pretty(&file).expect("truth serialises");
+        std::fs::write(&json_path, json).map_err(|e| SynthError::io(&json_path, e))?;
+        let manifest = ShootManifest {
+            shoot: ShootInfo {
+                name: format!(
+                    "synth-{}-seed{}",
+                    self.options.preset.name(),
+                    self.options.seed
+                ),
+                fps: self.options.fps,
+                first_frame: *frames.first().expect("at least one frame"),
+                last_frame: *frames.last().expect("at least one frame"),
+                reference_camera: self.cameras[0].name.clone(),
+            },
+            rig: RigInfo {
+                spec: SOLVER_RIG.into(),
+            },
+            matchmove: MatchmoveInfo {
+                truth_json: Some("matchmove.json".into()),
+                truth_chan: Some("matchmove.chan".into()),
+                artist_chan: Some("artist_matchmove.chan".into()),
+            },
+            camera: entries,
+        };
+        manifest.write(&out.join("shoot.toml"))?;
+        Ok(())
+    }
+
+    /// Rig-frame point of the lower face the occluder covers.
+    pub fn lower_face(&self) -> Vector3<f64> {
+        self.lower_face
+    }
+
+    /// Project a point of the reference frame into camera `cam`'s plate.
+    pub fn project(&self, cam: usize, p_ref: &Vector3<f64>) -> Vector2<f64> {
+        self.cameras[cam].model.project_reference(p_ref)
+    }
+}
+
+fn composite_if_finite(img: &mut [[f64; 3]], w: u32, h: u32, q: Vector2<f64>, scale: f64) {
+    if q.iter().all(|v| v.is_finite()) && scale.is_finite() && scale > 0.0 {
+        plates::composite_hand(img, w, h, q, scale);
+    }
+}
+
+fn noise_seed(seed: u64, cam: usize, frame: i64) -> u64 {
+    // SplitMix-style mixing so neighbouring frames and cameras get unrelated noise.
+    let mut z = seed
+        .wrapping_add((cam as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add((frame as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}

@@ -29,6 +29,8 @@ pub enum Command {
     Rig(rig::RigCommand),
     /// Dense optical flow between two images (OpenCV DIS).
     Flow(flow::FlowArgs),
+    /// Generate a synthetic shoot with ground truth (runs facesolve-synth).
+    Synth(synth::SynthArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -37,10 +39,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(c) => bench::run(c),
         Command::Rig(c) => rig::run(c),
         Command::Flow(a) => flow::run(a),
+        Command::Synth(a) => synth::run(a),
     }
 }
 
 mod bench;
 mod calib;
-mod rig;
 mod flow;
+mod rig;
+mod synth;

@@ -1,0 +1,113 @@
+//! `facesolve-synth`: writes a synthetic shoot. Usually run as `facesolve synth ...`, which
+//! forwards here (docs/architecture.md, "Synthetic shoots").
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+use facesolve_synthetic::{Generator, Preset, SynthOptions};
+use tracing_subscriber::EnvFilter;
+
+/// Generate a synthetic witness-camera shoot with ground-truth matchmoves (docs/shoot.md).
+#[derive(Parser)]
+#[command(name = "facesolve synth", version)]
+struct Args {
+    /// stereo-witness, tri-rig or mono.
+    #[arg(long, default_value = "stereo-witness")]
+    preset: String,
+    #[arg(long, default_value_t = 48)]
+    frames: u32,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Plate size WxH (e.g. 720x540, 2880x2160).
+    #[arg(long, default_value = "720x540")]
+    size: String,
+    /// First frame number.
+    #[arg(long, default_value_t = 1)]
+    first_frame: i64,
+    #[arg(long, default_value_t = 24.0)]
+    fps: f64,
+    /// Renders per frame across the 180-degree shutter (1 disables motion blur).
+    #[arg(long, default_value_t = 3)]
+    shutter_samples: u32,
+    /// Undistorted render resolution over the plate's (default 2, 1.5 above 1920 wide).
+    #[arg(long)]
+    supersample: Option<f64>,
+    /// Clean plates without sensor noise.
+    #[arg(long)]
+    no_noise: bool,
+    /// Output directory (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// More log output.
+    #[arg(short, long, action = clap::ArgAction::Count)]
+    verbose: u8,
+}
+
+fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--size '{s}': expected WxH, e.g. 720x540"))?;
+    Ok((
+        w.parse()
+            .with_context(|| format!("--size '{s}': bad width"))?,
+        h.parse()
+            .with_context(|| format!("--size '{s}': bad height"))?,
+    ))
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let preset = Preset::parse(&a.preset)?;
+    let mut o = SynthOptions::new(preset, a.frames, a.seed, parse_size(&a.size)?);
+    o.first_frame = a.first_frame;
+    o.fps = a.fps;
+    o.shutter_samples = a.shutter_samples;
+    if let Some(s) = a.supersample {
+        o.supersample = s;
+    }
+    o.noise = !a.no_noise;
+    let t0 = Instant::now();
+    let g = Generator::new(o)?;
+    let bar = facesolve::progress::bar(a.frames as u64, "frames");
+    g.write(&a.out, &|| bar.inc(1))
+        .with_context(|| format!("writing the shoot to {}", a.out.display()))?;
+    bar.finish_and_clear();
+    tracing::info!(
+        "wrote {} frames x {} cameras to {} in {:.1} s",
+        a.frames,
+        g.cameras.len(),
+        a.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "{}: {} frames, {} camera(s), {:.1} s",
+        a.out.join("shoot.toml").display(),
+        a.frames,
+        g.cameras.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    let a = Args::parse();
+    let level = match a.verbose {
+        0 => "warn,facesolve_synthetic=info",
+        1 => "info",
+        _ => "debug",
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level)),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(a) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
