@@ -81,7 +81,8 @@ fn splined_intrinsics(rng: &mut ChaCha8Rng, w: u32, h: u32) -> (LensModel, Vec<f
         0.5 * (w as f64 - 1.0) + uniform(rng, -3.0, 3.0),
         0.5 * (h as f64 - 1.0) + uniform(rng, -3.0, 3.0),
     ];
-    let (a, b) = (uniform(rng, 0.0, 6.28), uniform(rng, 0.0, 6.28));
+    let tau = std::f64::consts::TAU;
+    let (a, b) = (uniform(rng, 0.0, tau), uniform(rng, 0.0, tau));
     for iy in 0..cfg.ny {
         for ix in 0..cfg.nx {
             let x = ix as f64 / (cfg.nx - 1) as f64 * 2.0 - 1.0;

@@ -4,6 +4,9 @@
 //! solver is scored against. Formats: docs/shoot.md; conventions: docs/conventions.md,
 //! "Synthetic shoots"; the crate layout: docs/architecture.md.
 
+// Colour channels are fixed 3-loops indexing several arrays in lockstep.
+#![allow(clippy::needless_range_loop)]
+
 pub mod cameras;
 pub mod performance;
 pub mod plates;
@@ -176,7 +179,7 @@ fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
             let mut u = || rng.random::<f64>() * 2.0 - 1.0;
             let k = Vector3::new(u(), u(), u()).normalize() * (30.0 + 30.0 * u().abs());
             let a = Vector3::new(u(), u(), u()) * 0.0008;
-            (k, a, u() * 3.14)
+            (k, a, u() * std::f64::consts::PI)
         })
         .collect();
     rig.neutral()

@@ -222,7 +222,7 @@ impl Performance {
             .iter()
             .map(|&b| {
                 let d = t - b;
-                if d < -0.08 || d > 0.15 {
+                if !(-0.08..=0.15).contains(&d) {
                     0.0
                 } else if d < 0.0 {
                     1.0 + d / 0.08

@@ -2,6 +2,9 @@
 //! pinhole camera that covers the lens's whole field, resampled through the lens model, then the
 //! camera's photometric effects (exposure, white balance, vignetting, sensor noise).
 
+// Colour channels are fixed 3-loops indexing several arrays in lockstep.
+#![allow(clippy::needless_range_loop)]
+
 use facesolve::render::{RgbImage, ShLighting};
 use facesolve_calib::{CameraModel, PinholeCamera, RigidTransform};
 use nalgebra::{Vector2, Vector3};
@@ -188,7 +191,7 @@ impl PlateCamera {
     /// map exactly as the resampling uses it; `None` outside the plate or off the lens.
     pub fn plate_to_hi(&self, q: &Vector2<f64>) -> Option<Vector2<f64>> {
         let (w, h) = self.model.imager_size;
-        if !(q.x >= 0.0 && q.y >= 0.0 && q.x <= (w - 1) as f64 && q.y <= (h - 1) as f64) {
+        if !((0.0..=(w - 1) as f64).contains(&q.x) && (0.0..=(h - 1) as f64).contains(&q.y)) {
             return None;
         }
         let x0 = (q.x.floor() as u32).min(w - 2);
