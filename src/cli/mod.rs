@@ -38,6 +38,8 @@ pub enum Command {
     Render(render::RenderArgs),
     /// Detect faces and their landmarks in images (BlazeFace + FaceMesh or a heatmap model).
     Landmarks(landmarks::LandmarksArgs),
+    /// Generate a synthetic shoot with ground truth (runs facesolve-synth).
+    Synth(synth::SynthArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -50,6 +52,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Models(c) => models::run(c),
         Command::Render(a) => render::run(a),
         Command::Landmarks(a) => landmarks::run(a),
+        Command::Synth(a) => synth::run(a),
     }
 }
 
@@ -61,3 +64,4 @@ mod landmarks;
 mod models;
 mod render;
 mod rig;
+mod synth;
