@@ -13,7 +13,8 @@ fn image(seed: f64) -> FloatImage {
     let mut img = FloatImage::zeros(32, 32, 3);
     for (i, v) in img.data.iter_mut().enumerate() {
         let (x, y, c) = ((i / 3) % 32, (i / 3) / 32, i % 3);
-        *v = 128.0 + 100.0 * ((0.3 + 0.1 * c as f64) * x as f64 + 0.2 * y as f64 + seed).sin() as f32;
+        *v = 128.0
+            + 100.0 * ((0.3 + 0.1 * c as f64) * x as f64 + 0.2 * y as f64 + seed).sin() as f32;
     }
     img
 }
@@ -23,7 +24,10 @@ fn onnx_flow_forward_and_jvp_match_the_f64_reference() {
     let fail = |e: &dyn std::fmt::Display| -> ! {
         panic!("{e}\nthe ONNX flow test needs the fetched assets: run scripts/fetch-assets.sh")
     };
-    let path = store::cache_root().unwrap_or_else(|e| fail(&e)).join("fixtures").join("flow_tiny.onnx");
+    let path = store::cache_root()
+        .unwrap_or_else(|e| fail(&e))
+        .join("fixtures")
+        .join("flow_tiny.onnx");
     if !path.exists() {
         fail(&format!("{} is missing", path.display()));
     }
@@ -39,7 +43,12 @@ fn onnx_flow_forward_and_jvp_match_the_f64_reference() {
     };
     let a64: Vec<f64> = a.data.iter().map(|&v| v as f64).collect();
     let b64: Vec<f64> = b.data.iter().map(|&v| v as f64).collect();
-    let raw = |b: &[f64]| -> Vec<f64> { reference.run(stack(&a64, b).view()).unwrap()[0].iter().copied().collect() };
+    let raw = |b: &[f64]| -> Vec<f64> {
+        reference.run(stack(&a64, b).view()).unwrap()[0]
+            .iter()
+            .copied()
+            .collect()
+    };
     // forward: the engine's flow is the reference's, upsampled x2 with flow values doubled
     let f = net.flow(&a, &b).unwrap();
     assert_eq!((f.width, f.height), (32, 32));
@@ -55,13 +64,29 @@ fn onnx_flow_forward_and_jvp_match_the_f64_reference() {
     let mut worst = 0.0f64;
     for (k, t) in ts.iter().enumerate() {
         let h = 1e-6;
-        let p: Vec<f64> = b64.iter().zip(&t.data).map(|(x, &t)| x + h * t as f64).collect();
-        let m: Vec<f64> = b64.iter().zip(&t.data).map(|(x, &t)| x - h * t as f64).collect();
-        let cd: Vec<f32> = raw(&p).iter().zip(raw(&m)).map(|(a, b)| ((a - b) / (2.0 * h)) as f32).collect();
+        let p: Vec<f64> = b64
+            .iter()
+            .zip(&t.data)
+            .map(|(x, &t)| x + h * t as f64)
+            .collect();
+        let m: Vec<f64> = b64
+            .iter()
+            .zip(&t.data)
+            .map(|(x, &t)| x - h * t as f64)
+            .collect();
+        let cd: Vec<f32> = raw(&p)
+            .iter()
+            .zip(raw(&m))
+            .map(|(a, b)| ((a - b) / (2.0 * h)) as f32)
+            .collect();
         let cd = net.to_field(&cd);
         let scale = cd.data.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs())) as f64;
         assert!(scale > 1e-3);
-        let diff = cd.data.iter().flatten().zip(j.d_flow[k].data.iter().flatten())
+        let diff = cd
+            .data
+            .iter()
+            .flatten()
+            .zip(j.d_flow[k].data.iter().flatten())
             .fold(0.0f64, |m, (a, b)| m.max((a - b).abs() as f64));
         println!("tangent {k}: relative error {:.3e}", diff / scale);
         worst = worst.max(diff / scale);

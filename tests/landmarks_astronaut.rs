@@ -72,7 +72,12 @@ fn astronaut_one_face_and_landmarks_on_it() {
     let left_eye = mean(&pts, &[263, 362, 386, 374]);
     let nose = pts[1];
     let mouth = mean(&pts, &[13, 14, 78, 308]);
-    for (name, q) in [("right eye", right_eye), ("left eye", left_eye), ("nose", nose), ("mouth", mouth)] {
+    for (name, q) in [
+        ("right eye", right_eye),
+        ("left eye", left_eye),
+        ("nose", nose),
+        ("mouth", mouth),
+    ] {
         assert!(
             q[0] > b.x0 as f64 && q[0] < b.x1 as f64 && q[1] > b.y0 as f64 && q[1] < b.y1 as f64,
             "{name} {q:?} outside the box"
@@ -86,17 +91,32 @@ fn astronaut_one_face_and_landmarks_on_it() {
     for (q, k) in [(right_eye, 0), (left_eye, 1)] {
         let kp = d.keypoints[k];
         let e = (q[0] - kp[0] as f64).hypot(q[1] - kp[1] as f64);
-        assert!(e < 0.15 * bw, "eye {k}: {e:.1} px from the detector's keypoint");
+        assert!(
+            e < 0.15 * bw,
+            "eye {k}: {e:.1} px from the detector's keypoint"
+        );
     }
 }
 
 /// Warps with OpenCV: rotation `deg` (counter-clockwise on screen, OpenCV's sense) and scale
 /// about `centre`, then a shift. Returns the image and the 2x3 map from old to new pixels.
-fn warp(img: &image::RgbImage, centre: [f32; 2], deg: f64, scale: f64, shift: [f64; 2]) -> (image::RgbImage, [[f64; 3]; 2]) {
+fn warp(
+    img: &image::RgbImage,
+    centre: [f32; 2],
+    deg: f64,
+    scale: f64,
+    shift: [f64; 2],
+) -> (image::RgbImage, [[f64; 3]; 2]) {
     let (w, h) = (img.width() as i32, img.height() as i32);
-    let px: Vec<Vec3b> = img.as_raw().chunks_exact(3).map(|c| Vec3b::from([c[0], c[1], c[2]])).collect();
+    let px: Vec<Vec3b> = img
+        .as_raw()
+        .chunks_exact(3)
+        .map(|c| Vec3b::from([c[0], c[1], c[2]]))
+        .collect();
     let src = Mat::new_rows_cols_with_data(h, w, &px).unwrap();
-    let mut m = opencv::imgproc::get_rotation_matrix_2d(Point2f::new(centre[0], centre[1]), deg, scale).unwrap();
+    let mut m =
+        opencv::imgproc::get_rotation_matrix_2d(Point2f::new(centre[0], centre[1]), deg, scale)
+            .unwrap();
     *m.at_2d_mut::<f64>(0, 2).unwrap() += shift[0];
     *m.at_2d_mut::<f64>(1, 2).unwrap() += shift[1];
     let mut dst = Mat::default();
@@ -110,14 +130,22 @@ fn warp(img: &image::RgbImage, centre: [f32; 2], deg: f64, scale: f64, shift: [f
         Scalar::all(0.0),
     )
     .unwrap();
-    let data: Vec<u8> = dst.data_typed::<Vec3b>().unwrap().iter().flat_map(|v| v.0).collect();
+    let data: Vec<u8> = dst
+        .data_typed::<Vec3b>()
+        .unwrap()
+        .iter()
+        .flat_map(|v| v.0)
+        .collect();
     let mut a = [[0.0; 3]; 2];
     for (r, row) in a.iter_mut().enumerate() {
         for (c, v) in row.iter_mut().enumerate() {
             *v = *m.at_2d::<f64>(r as i32, c as i32).unwrap();
         }
     }
-    (image::RgbImage::from_raw(w as u32, h as u32, data).unwrap(), a)
+    (
+        image::RgbImage::from_raw(w as u32, h as u32, data).unwrap(),
+        a,
+    )
 }
 
 #[test]
@@ -150,7 +178,9 @@ fn astronaut_landmarks_follow_similarity_warps() {
         err.sort_by(f64::total_cmp);
         let med = err[err.len() / 2];
         let p90 = err[err.len() * 9 / 10];
-        println!("rot {deg:+5.1} deg scale {scale:.2} shift {shift:?}: median {med:.2} px, p90 {p90:.2} px");
+        println!(
+            "rot {deg:+5.1} deg scale {scale:.2} shift {shift:?}: median {med:.2} px, p90 {p90:.2} px"
+        );
         worst = worst.max(med);
     }
     println!("worst median {worst:.2} px");

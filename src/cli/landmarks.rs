@@ -9,11 +9,11 @@ use serde::Serialize;
 
 use facesolve::networks::crop::{CropOptions, FaceCrop, FloatImage};
 use facesolve::networks::detector::{Detection, FaceDetector};
-use facesolve::networks::{JvpCheck, ModelStore, Network, check_jvp, ndarray};
 use facesolve::networks::landmarks::{
     FaceMeshLandmarks, HeatmapConfig, HeatmapLandmarks, LandmarkNetwork, crop_for,
     landmarks_in_plate,
 };
+use facesolve::networks::{JvpCheck, ModelStore, Network, check_jvp, ndarray};
 
 #[derive(Args)]
 pub struct LandmarksArgs {
@@ -129,7 +129,12 @@ pub fn run(args: LandmarksArgs) -> anyhow::Result<()> {
             faces.push(FaceOut {
                 score: det.score,
                 bbox: [det.bbox.x0, det.bbox.y0, det.bbox.x1, det.bbox.y1],
-                landmarks: lm.points.iter().zip(&z).map(|(p, z)| [p[0], p[1], *z]).collect(),
+                landmarks: lm
+                    .points
+                    .iter()
+                    .zip(&z)
+                    .map(|(p, z)| [p[0], p[1], *z])
+                    .collect(),
             });
             drawn.push((det.clone(), crop, lm.points));
         }
@@ -168,8 +173,12 @@ fn overlay_path(o: &Path, n: usize, total: usize) -> PathBuf {
     if total == 1 {
         return o.to_owned();
     }
-    let stem = o.file_stem().map_or("overlay".into(), |s| s.to_string_lossy().into_owned());
-    let ext = o.extension().map_or("png".into(), |s| s.to_string_lossy().into_owned());
+    let stem = o
+        .file_stem()
+        .map_or("overlay".into(), |s| s.to_string_lossy().into_owned());
+    let ext = o
+        .extension()
+        .map_or("png".into(), |s| s.to_string_lossy().into_owned());
     o.with_file_name(format!("{stem}-{n:04}.{ext}"))
 }
 
