@@ -1,26 +1,35 @@
-//! Analytic antialiasing of silhouette and self-occlusion edges, in the manner of nvdiffrast's
-//! antialias operation: where two 4-neighbour pixels see different triangles and a silhouette
-//! edge of the front one crosses the segment between their centres, the pixel whose half the
-//! edge intrudes on is blended by the 1-D coverage. The blend weight is a function of the
-//! edge's projected vertices, which is what carries gradients across visibility changes.
-//! docs/conventions.md, "Rendering", states the coverage rule.
+//! Analytic antialiasing of silhouette and self-occlusion edges by a one-pixel band outside
+//! them, in the manner of DEODR's edge overdraw but with a Euclidean distance: a pixel centre
+//! that sees a surface behind a silhouette edge, at distance `d < 1` pixel from the edge
+//! segment, is blended with weight `1 - d` toward the front triangle's shading at the nearest
+//! point of the edge. Over all silhouette edges the nearest one wins. Distance to a polyline
+//! and the shading at its nearest point are continuous in the vertices (also where consecutive
+//! edges meet, since they share the vertex and its shading), so the image is too; at `d = 0`
+//! the blend equals the triangle's own colour at the pixel centre, so a pixel centre entering
+//! the triangle changes nothing. docs/conventions.md, "Rendering", states the rule.
 
 use facesolve_calib::PinholeCamera;
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};
 use rayon::prelude::*;
 
-use super::geometry::Frame;
+use super::geometry::{Frame, PixelRect, ray};
 use super::raster::NO_TRIANGLE;
-use super::shading::local;
-use super::{Background, RgbImage, Scene};
+use super::shading::{Local, local_ray};
+use super::{RgbImage, Scene};
 
-/// One blend: `image[target] += beta * (c_source - c_target)`, with `c` the unblended colours.
+/// One blend: `image[target] += beta * (c_source - c_target)`, with `c_target` the unblended
+/// colour and `c_source` the front triangle's shading at `q`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct AaItem {
     pub target: u32,
-    pub source: u32,
-    /// Vertices of the silhouette edge.
+    /// The front triangle owning the silhouette edge.
+    pub source_tri: u32,
+    /// Vertices `a`, `b` of the silhouette edge.
     pub edge: [u32; 2],
+    /// Position of the nearest edge point `q = a + lambda (b - a)` (pixels), `lambda` in [0, 1].
+    pub lambda: f64,
+    /// The nearest point is strictly inside the segment (else it is an end vertex).
+    pub interior: bool,
     pub beta: f64,
     /// d beta / d (camera-frame position of edge vertex a or b).
     pub dbeta_da: Vector3<f64>,
@@ -30,178 +39,269 @@ pub(crate) struct AaItem {
 }
 
 /// d (pixel) / d (camera-frame point).
-fn projection_jacobian(camera: &PinholeCamera, p: &Vector3<f64>) -> [Vector3<f64>; 2] {
+fn projection_jacobian(camera: &PinholeCamera, p: &Vector3<f64>) -> Matrix2x3<f64> {
     let iz = 1.0 / p.z;
-    [
-        Vector3::new(camera.fx * iz, 0.0, -camera.fx * p.x * iz * iz),
-        Vector3::new(0.0, camera.fy * iz, -camera.fy * p.y * iz * iz),
-    ]
+    Matrix2x3::new(
+        camera.fx * iz,
+        0.0,
+        -camera.fx * p.x * iz * iz,
+        0.0,
+        camera.fy * iz,
+        -camera.fy * p.y * iz * iz,
+    )
 }
 
-/// Examines the pair `(p0, p1)`, `p1` right of (or below, `vertical`) `p0`.
-fn analyse(
-    frame: &Frame,
-    camera: &PinholeCamera,
-    scene: &Scene,
-    image: &RgbImage,
-    p0: usize,
-    vertical: bool,
-) -> Option<AaItem> {
-    let w = frame.width as usize;
-    let p1 = if vertical { p0 + w } else { p0 + 1 };
-    let (t0, t1) = (frame.tri_id[p0], frame.tri_id[p1]);
-    let own_is_0 = if t0 == NO_TRIANGLE {
-        false
-    } else if t1 == NO_TRIANGLE {
-        true
+/// A silhouette edge of a drawn triangle, in pixels.
+struct Segment {
+    tri: u32,
+    a: u32,
+    b: u32,
+    third: u32,
+}
+
+/// Nearest point of segment `[a, b]` to `p`: `(lambda, interior, distance)`.
+fn nearest(p: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> (f64, bool, f64) {
+    let e = b - a;
+    let l2 = e.norm_squared();
+    let t = if l2 > 0.0 { (p - a).dot(&e) / l2 } else { 0.0 };
+    let (lambda, interior) = if t <= 0.0 {
+        (0.0, false)
+    } else if t >= 1.0 {
+        (1.0, false)
     } else {
-        frame.depth[p0] < frame.depth[p1]
+        (t, true)
     };
-    let (own, other, tri) = if own_is_0 { (p0, p1, t0) } else { (p1, p0, t1) };
-    let silhouettes = frame.tri_silhouette[tri as usize];
-    if silhouettes == 0 {
-        return None;
-    }
-    let dir = if own_is_0 { 1.0 } else { -1.0 };
-    let o = Vector2::new((own % w) as f64, (own / w) as f64);
-    // (along, across) the pair axis.
-    let axes = |q: &Vector2<f64>| {
-        let d = q - o;
-        if vertical { (d.y, d.x) } else { (d.x, d.y) }
-    };
-    let t = scene.mesh.triangles[tri as usize];
-    let mut best: Option<(f64, usize, f64, f64, f64, f64)> = None;
-    for e in 0..3 {
-        let (va, vb) = (t[(e + 1) % 3] as usize, t[(e + 2) % 3] as usize);
-        let (xa, ya) = axes(&frame.proj[va]);
-        let (xb, yb) = axes(&frame.proj[vb]);
-        if (ya > 0.0 && yb > 0.0) || (ya < 0.0 && yb < 0.0) || ya == yb {
-            continue;
-        }
-        let w_b = -ya / (yb - ya);
-        let cross = xa + w_b * (xb - xa);
-        let te = dir * cross;
-        if best.is_none_or(|b| te > b.0) {
-            best = Some((te, e, xa, ya, xb, yb));
-        }
-    }
-    let (te, e, xa, ya, xb, yb) = best?;
-    // Each edge is handled by the pair direction closer to its normal.
-    if (yb - ya).abs() < (xb - xa).abs() || !(0.0..=1.0).contains(&te) {
-        return None;
-    }
-    if silhouettes & (1 << e) == 0 {
-        return None;
-    }
-    let (va, vb) = (t[(e + 1) % 3], t[(e + 2) % 3]);
-    let (pa, pb) = (frame.cam[va as usize], frame.cam[vb as usize]);
-    let (target, source, beta, dbeta_dt) = if te < 0.5 {
-        (own, other, 0.5 - te, -1.0)
-    } else {
-        (other, own, te - 0.5, 1.0)
-    };
-    // t = dir * (xa + w (xb - xa)), w = -ya / (yb - ya):
-    // dt = dir * ((1 - w)(dxa - k dya) + w (dxb - k dyb)), k = (xb - xa) / (yb - ya).
-    let w_b = -ya / (yb - ya);
-    let k = (xb - xa) / (yb - ya);
-    let along_across = |wt: f64| {
-        let (da, dc) = (dir * wt, -dir * wt * k);
-        if vertical {
-            Vector2::new(dc, da)
-        } else {
-            Vector2::new(da, dc)
-        }
-    };
-    let ga = along_across(1.0 - w_b);
-    let gb = along_across(w_b);
-    let ja = projection_jacobian(camera, &pa);
-    let jb = projection_jacobian(camera, &pb);
-    Some(AaItem {
-        target: target as u32,
-        source: source as u32,
-        edge: [va, vb],
-        beta,
-        dbeta_da: (ja[0] * ga.x + ja[1] * ga.y) * dbeta_dt,
-        dbeta_db: (jb[0] * gb.x + jb[1] * gb.y) * dbeta_dt,
-        c_target: image.pixels[target],
-        c_source: source_colour_at(frame, camera, scene, image, source, target),
-    })
+    (lambda, interior, (p - (a + e * lambda)).norm())
 }
 
-/// The colour the source side of a blend shows at the target pixel centre: the source
-/// triangle's shading extended to the target's ray (or the background there). Sampling it at
-/// the target rather than at the source pixel keeps the image continuous when the edge crosses
-/// a pixel centre and the blend passes from one pixel pair to the next.
-fn source_colour_at(
+/// Candidate blends of one silhouette edge: `(target, distance, lambda, interior)`.
+fn band(
     frame: &Frame,
-    camera: &PinholeCamera,
-    scene: &Scene,
-    image: &RgbImage,
-    source: usize,
-    target: usize,
-) -> [f64; 3] {
-    let w = frame.width as usize;
-    match frame.tri_id[source] {
-        NO_TRIANGLE => match scene.background {
-            Background::Colour(c) => *c,
-            Background::Image(img) => img.pixels[target],
-        },
-        tri if frame.tri_id[target] == tri => image.pixels[target],
-        tri => {
-            local(
-                frame,
-                camera,
-                scene,
-                tri as usize,
-                target % w,
-                target / w,
-                false,
-            )
-            .colour
+    triangles: &[[u32; 3]],
+    seg: &Segment,
+    s: u32,
+    out: &mut Vec<(u32, f64, u32, f64, bool)>,
+) {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let (a, b) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
+    let (za, zb) = (frame.cam[seg.a as usize].z, frame.cam[seg.b as usize].z);
+    let x0 = (a.x.min(b.x) - 1.0).ceil().max(0.0);
+    let x1 = (a.x.max(b.x) + 1.0).floor().min(w as f64 - 1.0);
+    let y0 = (a.y.min(b.y) - 1.0).ceil().max(0.0);
+    let y1 = (a.y.max(b.y) + 1.0).floor().min(h as f64 - 1.0);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
+    for y in y0 as usize..=y1 as usize {
+        for x in x0 as usize..=x1 as usize {
+            let p = Vector2::new(x as f64, y as f64);
+            let (lambda, interior, d) = nearest(&p, &a, &b);
+            if d >= 1.0 {
+                continue;
+            }
+            let i = y * w + x;
+            let id = frame.tri_id[i];
+            if id != NO_TRIANGLE {
+                // The front surface next to the edge (the triangle itself and the fans of its
+                // end vertices) is not behind it.
+                if id == seg.tri {
+                    continue;
+                }
+                if triangles[id as usize]
+                    .iter()
+                    .any(|&v| v == seg.a || v == seg.b)
+                {
+                    continue;
+                }
+                // Perspective-correct depth of q: 1/z is linear along the projected edge.
+                let zq = 1.0 / ((1.0 - lambda) / za + lambda / zb);
+                if frame.depth[i] <= zq {
+                    continue;
+                }
+            }
+            out.push((i as u32, d, s, lambda, interior));
         }
     }
 }
 
-/// All blends of a frame, sorted by target pixel.
+/// The unit direction from `q` to the pixel centre `p` (the edge's outward normal when `p` is
+/// on the edge): the direction in which `d` grows.
+fn away(
+    frame: &Frame,
+    seg_a: u32,
+    seg_b: u32,
+    third: u32,
+    p: &Vector2<f64>,
+    q: &Vector2<f64>,
+) -> Vector2<f64> {
+    let d = p - q;
+    let n = d.norm();
+    if n > 1e-12 {
+        return d / n;
+    }
+    let (a, b) = (frame.proj[seg_a as usize], frame.proj[seg_b as usize]);
+    let e = b - a;
+    let mut u = Vector2::new(e.y, -e.x);
+    if u.dot(&(frame.proj[third as usize] - a)) > 0.0 {
+        u = -u;
+    }
+    u.try_normalize(0.0).unwrap_or_else(Vector2::zeros)
+}
+
+/// All blends of a frame, sorted by target pixel, and the rectangle of their targets.
 pub(crate) fn find_edges(
     frame: &Frame,
     camera: &PinholeCamera,
     scene: &Scene,
     image: &RgbImage,
-) -> Vec<AaItem> {
+) -> (Vec<AaItem>, Option<PixelRect>) {
     let w = frame.width as usize;
-    let h = frame.height as usize;
-    // A pair of pixels seeing different triangles has a covered pixel, so it starts at most one
-    // pixel before the covered rectangle.
-    let Some(r) = frame.covered else {
-        return Vec::new();
-    };
-    let (x0, y0) = (r.x0.saturating_sub(1), r.y0.saturating_sub(1));
-    let mut items: Vec<AaItem> = (y0..=r.y1)
-        .into_par_iter()
-        .flat_map_iter(|y| {
-            let mut row = Vec::new();
-            let ids = &frame.tri_id;
-            for x in x0..=r.x1 {
-                let p = y * w + x;
-                if x + 1 < w
-                    && ids[p] != ids[p + 1]
-                    && let Some(it) = analyse(frame, camera, scene, image, p, false)
-                {
-                    row.push(it);
-                }
-                if y + 1 < h
-                    && ids[p] != ids[p + w]
-                    && let Some(it) = analyse(frame, camera, scene, image, p, true)
-                {
-                    row.push(it);
-                }
-            }
-            row
+    let segments: Vec<Segment> = scene
+        .mesh
+        .triangles
+        .iter()
+        .enumerate()
+        .filter(|(f, _)| frame.tri_drawn[*f] && frame.tri_silhouette[*f] != 0)
+        .flat_map(|(f, t)| {
+            let mask = frame.tri_silhouette[f];
+            (0..3)
+                .filter(move |e| mask & (1 << e) != 0)
+                .map(move |e| Segment {
+                    tri: f as u32,
+                    a: t[(e + 1) % 3],
+                    b: t[(e + 2) % 3],
+                    third: t[e],
+                })
+        })
+        .filter(|s| {
+            frame.proj[s.a as usize].iter().all(|v| v.is_finite())
+                && frame.proj[s.b as usize].iter().all(|v| v.is_finite())
         })
         .collect();
-    items.sort_by_key(|it| it.target);
-    items
+    let mut cands: Vec<(u32, f64, u32, f64, bool)> = segments
+        .par_iter()
+        .enumerate()
+        .fold(Vec::new, |mut out, (s, seg)| {
+            band(frame, &scene.mesh.triangles, seg, s as u32, &mut out);
+            out
+        })
+        .flatten()
+        .collect();
+    // Per pixel the nearest edge (ties: the lower edge index, for determinism).
+    cands.par_sort_unstable_by(|x, y| {
+        (x.0, x.1, x.2)
+            .partial_cmp(&(y.0, y.1, y.2))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    cands.dedup_by_key(|c| c.0);
+    let mut rect: Option<PixelRect> = None;
+    for c in &cands {
+        let (x, y) = (c.0 as usize % w, c.0 as usize / w);
+        let r = PixelRect {
+            x0: x,
+            x1: x,
+            y0: y,
+            y1: y,
+        };
+        rect = Some(rect.map_or(r, |q| q.union(r)));
+    }
+    let items = cands
+        .par_iter()
+        .map(|&(target, d, s, lambda, interior)| {
+            let seg = &segments[s as usize];
+            let t = target as usize;
+            let p = Vector2::new((t % w) as f64, (t / w) as f64);
+            let (pa, pb) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
+            let q = pa + (pb - pa) * lambda;
+            let u = away(frame, seg.a, seg.b, seg.third, &p, &q);
+            // d = |p - q| with q nearest: by the envelope theorem dd = -u . ((1 - l) da + l db).
+            // beta = 1 - 3 d^2 + 2 d^3 is flat at both ends of the band, so the image is also
+            // differentiable where a pixel centre crosses the edge or leaves the band.
+            let dbeta_dd = -6.0 * d * (1.0 - d);
+            let ja = projection_jacobian(camera, &frame.cam[seg.a as usize]);
+            let jb = projection_jacobian(camera, &frame.cam[seg.b as usize]);
+            let c_source = local_ray(
+                frame,
+                camera,
+                scene,
+                seg.tri as usize,
+                ray(camera, q.x, q.y),
+                false,
+            )
+            .colour;
+            AaItem {
+                target,
+                source_tri: seg.tri,
+                edge: [seg.a, seg.b],
+                lambda,
+                interior,
+                beta: 1.0 - d * d * (3.0 - 2.0 * d),
+                dbeta_da: ja.transpose() * (u * (-dbeta_dd * (1.0 - lambda))),
+                dbeta_db: jb.transpose() * (u * (-dbeta_dd * lambda)),
+                c_target: image.pixels[t],
+                c_source,
+            }
+        })
+        .collect();
+    (items, rect)
+}
+
+/// The nearest edge point of a blend, in pixels.
+pub(crate) fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
+    let (pa, pb) = (
+        frame.proj[it.edge[0] as usize],
+        frame.proj[it.edge[1] as usize],
+    );
+    pa + (pb - pa) * it.lambda
+}
+
+/// d c_source / d (camera-frame positions of edge vertices a and b) through the motion of the
+/// nearest point q, with `l` the source triangle's shading at q (with derivatives).
+pub(crate) fn source_point_jacobians(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    it: &AaItem,
+    l: &Local,
+) -> [Matrix3<f64>; 2] {
+    let w = frame.width as usize;
+    let t = it.target as usize;
+    let p = Vector2::new((t % w) as f64, (t / w) as f64);
+    let (a, b) = (
+        frame.proj[it.edge[0] as usize],
+        frame.proj[it.edge[1] as usize],
+    );
+    let lam = it.lambda;
+    // dq / d(pixel a), dq / d(pixel b).
+    let (dqa, dqb) = if it.interior {
+        let e = b - a;
+        let l2 = e.norm_squared();
+        let ga = (e * (2.0 * lam - 1.0) - (p - a)) / l2;
+        let gb = ((p - a) - e * (2.0 * lam)) / l2;
+        (
+            Matrix2::identity() * (1.0 - lam) + e * ga.transpose(),
+            Matrix2::identity() * lam + e * gb.transpose(),
+        )
+    } else if lam == 0.0 {
+        (Matrix2::identity(), Matrix2::zeros())
+    } else {
+        (Matrix2::zeros(), Matrix2::identity())
+    };
+    // d colour / d q through the barycentrics of the ray through q:
+    // db_i/dq_x = (c_i.x - b_i S.x) / (fx S'), S' = r . S; likewise y.
+    let c = &frame.tri_c[l.tri];
+    let s = c[0] + c[1] + c[2];
+    let mut dc_dq = Matrix3x2::<f64>::zeros();
+    for i in 0..3 {
+        let dbx = (c[i].x - l.b[i] * s.x) * l.inv_s / camera.fx;
+        let dby = (c[i].y - l.b[i] * s.y) * l.inv_s / camera.fy;
+        for ch in 0..3 {
+            dc_dq[(ch, 0)] += l.k_b[ch][i] * dbx;
+            dc_dq[(ch, 1)] += l.k_b[ch][i] * dby;
+        }
+    }
+    let ja = projection_jacobian(camera, &frame.cam[it.edge[0] as usize]);
+    let jb = projection_jacobian(camera, &frame.cam[it.edge[1] as usize]);
+    [dc_dq * dqa * ja, dc_dq * dqb * jb]
 }
 
 pub(crate) fn apply(items: &[AaItem], image: &mut RgbImage) {

@@ -7,11 +7,12 @@ use std::collections::HashMap;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::antialias::AaItem;
+use super::antialias::{AaItem, source_point, source_point_jacobians};
+use super::geometry::ray;
 use super::geometry::{Frame, normal_tangents};
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local};
+use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local, local_ray};
 use super::sparse::{Span, SparseImage};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
@@ -106,6 +107,8 @@ struct Source {
     item: AaItem,
     local: Option<Local>,
     jac: Option<PixelJacobian>,
+    /// d c_source / d camera-frame edge vertices, through the nearest edge point.
+    dq: [nalgebra::Matrix3<f64>; 2],
 }
 
 /// Which pixels a vertex parameter reaches: a triangle is touched when any of its corners
@@ -129,13 +132,12 @@ impl Reach {
         Self { moves, tri }
     }
 
-    fn pixel(&self, own: u32, items: &[AaItem], tri_id: &[u32]) -> bool {
+    fn pixel(&self, own: u32, items: &[AaItem]) -> bool {
         (own != NO_TRIANGLE && self.tri[own as usize])
             || items.iter().any(|it| {
-                let s = tri_id[it.source as usize];
                 self.moves[it.edge[0] as usize]
                     || self.moves[it.edge[1] as usize]
-                    || (s != NO_TRIANGLE && self.tri[s as usize])
+                    || self.tri[it.source_tri as usize]
             })
     }
 }
@@ -260,7 +262,7 @@ pub(crate) fn tangents_into(
                     hist[id as usize] += 1;
                 } else {
                     for (c, r) in counts.iter_mut().zip(&reach) {
-                        *c += r.pixel(id, mine, ids) as usize;
+                        *c += r.pixel(id, mine) as usize;
                     }
                 }
             }
@@ -354,16 +356,24 @@ pub(crate) fn tangents_into(
                     }
                     sources.clear();
                     for item in mine {
-                        let s = item.source as usize;
-                        let sid = ids[s];
-                        // Blends show the source triangle at this pixel (antialias.rs).
-                        let local = (sid != NO_TRIANGLE)
-                            .then(|| local(frame, camera, scene, sid as usize, x, y, true));
-                        let jac = (nv > 0).then(|| local.as_ref().map(jacobian)).flatten();
+                        // Blends show the source triangle at the nearest edge point
+                        // (antialias.rs).
+                        let q = source_point(frame, item);
+                        let l = local_ray(
+                            frame,
+                            camera,
+                            scene,
+                            item.source_tri as usize,
+                            ray(camera, q.x, q.y),
+                            true,
+                        );
+                        let dq = source_point_jacobians(frame, camera, item, &l);
+                        let jac = (nv > 0).then(|| jacobian(&l));
                         sources.push(Source {
                             item: *item,
-                            local,
+                            local: Some(l),
                             jac,
+                            dq,
                         });
                     }
                     let own = (id != NO_TRIANGLE)
@@ -389,7 +399,7 @@ pub(crate) fn tangents_into(
                     };
                     for &k in ks {
                         let k = k as usize;
-                        if !mine.is_empty() && !reach[k].pixel(id, mine, ids) {
+                        if !mine.is_empty() && !reach[k].pixel(id, mine) {
                             continue;
                         }
                         let base = match (&own_jac, own_base) {
@@ -404,12 +414,17 @@ pub(crate) fn tangents_into(
                             let it = &s.item;
                             let dbeta = it.dbeta_da.dot(&vp.dcam[it.edge[0] as usize])
                                 + it.dbeta_db.dot(&vp.dcam[it.edge[1] as usize]);
-                            let src = match (&s.jac, sb) {
+                            let mut src = match (&s.jac, sb) {
                                 (Some(j), Some(b)) if store[b + k].touched => {
                                     contract(j, &store[b + k].x)
                                 }
                                 _ => [0.0; 3],
                             };
+                            let dqv = s.dq[0] * vp.dcam[it.edge[0] as usize]
+                                + s.dq[1] * vp.dcam[it.edge[1] as usize];
+                            for c in 0..3 {
+                                src[c] += dqv[c];
+                            }
                             for c in 0..3 {
                                 v[c] +=
                                     dbeta * (it.c_source[c] - it.c_target[c]) + it.beta * src[c];

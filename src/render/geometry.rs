@@ -160,16 +160,6 @@ impl PixelRect {
         }
     }
 
-    /// Grown by `n` pixels on every side, clipped to a `width` x `height` image.
-    pub fn grown(self, n: usize, width: usize, height: usize) -> PixelRect {
-        PixelRect {
-            x0: self.x0.saturating_sub(n),
-            x1: (self.x1 + n).min(width - 1),
-            y0: self.y0.saturating_sub(n),
-            y1: (self.y1 + n).min(height - 1),
-        }
-    }
-
     pub fn contains_row(&self, y: usize) -> bool {
         (self.y0..=self.y1).contains(&y)
     }

@@ -377,8 +377,12 @@ impl Renderer {
             &mut out.background,
         );
         if self.options.antialias {
-            frame.aa = antialias::find_edges(frame, &self.camera, scene, &out.image);
+            let (items, written) = antialias::find_edges(frame, &self.camera, scene, &out.image);
+            frame.aa = items;
             antialias::apply(&frame.aa, &mut out.image);
+            if let Some(r) = written {
+                shading::mark_dirty(&mut out.background, r);
+            }
         }
         Ok(())
     }

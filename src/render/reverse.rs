@@ -5,10 +5,11 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::geometry::normal_adjoint;
+use super::antialias::{source_point, source_point_jacobians};
+use super::geometry::{normal_adjoint, ray};
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::{Local, TRI_INPUTS, local};
+use super::shading::{Local, TRI_INPUTS, local, local_ray};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
 #[derive(Clone, Debug)]
@@ -28,14 +29,17 @@ pub struct Gradient {
 /// which are pulled back to vertices once per triangle rather than once per pixel.
 struct Accum {
     tri: Vec<[f64; TRI_INPUTS]>,
+    /// d loss / d camera-frame vertex positions, from blends' nearest edge points.
+    cam: Vec<Vector3<f64>>,
     lighting: [[f64; 3]; SH_COUNT],
     albedo: Vec<[f64; 3]>,
 }
 
 impl Accum {
-    fn new(ntri: usize, nalbedo: usize) -> Self {
+    fn new(ntri: usize, nv: usize, nalbedo: usize) -> Self {
         Self {
             tri: vec![[0.0; TRI_INPUTS]; ntri],
+            cam: vec![Vector3::zeros(); nv],
             lighting: [[0.0; 3]; SH_COUNT],
             albedo: vec![[0.0; 3]; nalbedo],
         }
@@ -46,6 +50,9 @@ impl Accum {
             for (x, y) in a.iter_mut().zip(b) {
                 *x += y;
             }
+        }
+        for (a, b) in self.cam.iter_mut().zip(&o.cam) {
+            *a += b;
         }
         for (a, b) in self.lighting.iter_mut().zip(&o.lighting) {
             for c in 0..3 {
@@ -85,6 +92,45 @@ fn accumulate(l: &Local, g: &[f64; 3], xb: &mut [f64; TRI_INPUTS]) {
     }
 }
 
+/// Adds the adjoint `g` of the colour shaded by `l` to the triangle, lighting and albedo sums.
+fn add_shaded(
+    acc: &mut Accum,
+    l: &Local,
+    g: &[f64; 3],
+    lighting: bool,
+    scene: &Scene,
+    albedo: bool,
+) {
+    accumulate(l, g, &mut acc.tri[l.tri]);
+    if lighting {
+        for j in 0..SH_COUNT {
+            for c in 0..3 {
+                acc.lighting[j][c] += g[c] * l.albedo[c] * l.transfer[j];
+            }
+        }
+    }
+    if albedo {
+        let gs: [f64; 3] = std::array::from_fn(|c| g[c] * l.shade[c]);
+        match scene.albedo {
+            Albedo::PerVertex(_) => {
+                for i in 0..3 {
+                    for c in 0..3 {
+                        acc.albedo[l.verts[i]][c] += gs[c] * l.b[i];
+                    }
+                }
+            }
+            Albedo::Texture(_) => {
+                for k in 0..4 {
+                    let t = l.footprint.texel[k] as usize;
+                    for c in 0..3 {
+                        acc.albedo[t][c] += gs[c] * l.footprint.weight[k];
+                    }
+                }
+            }
+        }
+    }
+}
+
 pub(crate) fn vjp(
     renderer: &Renderer,
     scene: &Scene,
@@ -101,12 +147,11 @@ pub(crate) fn vjp(
     let want_albedo = !albedo_params.is_empty();
     let nalbedo = if want_albedo { scene.albedo.len() } else { 0 };
 
-    // Blends: out[T] += beta (c_S - c_T). Their colour adjoints go to the unblended pixels;
-    // their weight adjoints go straight to the edge vertices.
+    // Blends: out[T] += beta (c_S - c_T). Their weight adjoints go straight to the edge
+    // vertices; the target's own colour adjoint joins its pixel's, the source colour's is
+    // taken at the nearest edge point (antialias.rs).
     let mut edge_cam = vec![Vector3::zeros(); nv];
-    // (pixel, triangle shaded at that pixel's centre, colour adjoint); a blend's source colour
-    // is its triangle at the target pixel (antialias.rs).
-    let mut extra: Vec<(u32, u32, [f64; 3])> = Vec::with_capacity(2 * frame.aa.len());
+    let mut extra: Vec<(u32, u32, [f64; 3])> = Vec::with_capacity(frame.aa.len());
     for it in &frame.aa {
         let g = adjoint[it.target as usize];
         let gd: f64 = (0..3)
@@ -114,22 +159,20 @@ pub(crate) fn vjp(
             .sum();
         edge_cam[it.edge[0] as usize] += it.dbeta_da * gd;
         edge_cam[it.edge[1] as usize] += it.dbeta_db * gd;
-        let (target, source) = (it.target as usize, it.source as usize);
-        extra.push((it.target, frame.tri_id[source], g.map(|v| v * it.beta)));
+        let target = it.target as usize;
         extra.push((it.target, frame.tri_id[target], g.map(|v| -v * it.beta)));
     }
-    extra.sort_by_key(|e| (e.0, e.1));
 
     let nbands = h.div_ceil(BAND_ROWS);
     let acc = (0..nbands)
         .into_par_iter()
         .fold(
-            || Accum::new(ntri, nalbedo),
+            || Accum::new(ntri, nv, nalbedo),
             |mut acc, band| {
                 let y0 = band * BAND_ROWS;
                 let y1 = (y0 + BAND_ROWS).min(h);
                 let mut cursor = extra.partition_point(|e| (e.0 as usize) < y0 * w);
-                let mut shaded: Vec<(u32, [f64; 3])> = Vec::with_capacity(5);
+                let mut shaded: Vec<(u32, [f64; 3])> = Vec::with_capacity(3);
                 for y in y0..y1 {
                     for x in 0..w {
                         let p = y * w + x;
@@ -148,45 +191,43 @@ pub(crate) fn vjp(
                                 continue;
                             }
                             let l = local(frame, camera, scene, id as usize, x, y, true);
-                            accumulate(&l, &g, &mut acc.tri[l.tri]);
-                            if params.lighting {
-                                for j in 0..SH_COUNT {
-                                    for c in 0..3 {
-                                        acc.lighting[j][c] += g[c] * l.albedo[c] * l.transfer[j];
-                                    }
-                                }
-                            }
-                            if want_albedo {
-                                let gs: [f64; 3] = std::array::from_fn(|c| g[c] * l.shade[c]);
-                                match scene.albedo {
-                                    Albedo::PerVertex(_) => {
-                                        for i in 0..3 {
-                                            for c in 0..3 {
-                                                acc.albedo[l.verts[i]][c] += gs[c] * l.b[i];
-                                            }
-                                        }
-                                    }
-                                    Albedo::Texture(_) => {
-                                        for k in 0..4 {
-                                            let t = l.footprint.texel[k] as usize;
-                                            for c in 0..3 {
-                                                acc.albedo[t][c] += gs[c] * l.footprint.weight[k];
-                                            }
-                                        }
-                                    }
-                                }
-                            }
+                            add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
                         }
                     }
+                }
+                let a = frame.aa.partition_point(|it| (it.target as usize) < y0 * w);
+                let b = frame.aa.partition_point(|it| (it.target as usize) < y1 * w);
+                for it in &frame.aa[a..b] {
+                    let g = adjoint[it.target as usize].map(|v| v * it.beta);
+                    if g == [0.0; 3] {
+                        continue;
+                    }
+                    let q = source_point(frame, it);
+                    let l = local_ray(
+                        frame,
+                        camera,
+                        scene,
+                        it.source_tri as usize,
+                        ray(camera, q.x, q.y),
+                        true,
+                    );
+                    add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
+                    let [ja, jb] = source_point_jacobians(frame, camera, it, &l);
+                    let gv = Vector3::from(g);
+                    acc.cam[it.edge[0] as usize] += ja.transpose() * gv;
+                    acc.cam[it.edge[1] as usize] += jb.transpose() * gv;
                 }
                 acc
             },
         )
-        .reduce(|| Accum::new(ntri, nalbedo), Accum::add);
+        .reduce(|| Accum::new(ntri, nv, nalbedo), Accum::add);
 
     // Triangle input adjoints to camera-frame positions and unit vertex normals:
     // dc_i = dP_j x P_k + P_j x dP_k, so P_j_bar += P_k x c_bar_i and P_k_bar += c_bar_i x P_j.
     let mut cam_bar = edge_cam;
+    for (a, b) in cam_bar.iter_mut().zip(&acc.cam) {
+        *a += b;
+    }
     let mut normal_bar = vec![Vector3::zeros(); nv];
     for (t, xb) in scene.mesh.triangles.iter().zip(&acc.tri) {
         if xb.iter().all(|v| *v == 0.0) {

@@ -42,9 +42,27 @@ pub(crate) fn local(
     y: usize,
     derivs: bool,
 ) -> Local {
+    local_ray(
+        frame,
+        camera,
+        scene,
+        tri,
+        ray(camera, x as f64, y as f64),
+        derivs,
+    )
+}
+
+/// As `local`, through any ray `r` (unit z), e.g. through an edge point between pixel centres.
+pub(crate) fn local_ray(
+    frame: &Frame,
+    _camera: &PinholeCamera,
+    scene: &Scene,
+    tri: usize,
+    r: Vector3<f64>,
+    derivs: bool,
+) -> Local {
     let t = scene.mesh.triangles[tri];
     let verts = t.map(|i| i as usize);
-    let r = ray(camera, x as f64, y as f64);
     let c = &frame.tri_c[tri];
     let m = [r.dot(&c[0]), r.dot(&c[1]), r.dot(&c[2])];
     let inv_s = 1.0 / (m[0] + m[1] + m[2]);
@@ -261,12 +279,18 @@ pub(crate) fn shade_image(
                 }
             }
         });
-    // Antialiasing blends only pixels 4-adjacent to covered ones.
     *state = match scene.background {
         Background::Colour(c) => Some(BackgroundState {
             colour: *c,
-            dirty: covered.map(|r| r.grown(1, w, h)),
+            dirty: covered,
         }),
         Background::Image(_) => None,
     };
+}
+
+/// Records that antialiasing wrote the pixels of `r` (so the next render refills them).
+pub(crate) fn mark_dirty(state: &mut Option<BackgroundState>, r: PixelRect) {
+    if let Some(s) = state {
+        s.dirty = Some(s.dirty.map_or(r, |d| d.union(r)));
+    }
 }

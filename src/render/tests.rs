@@ -218,10 +218,7 @@ fn vertex_tangents_match_central_differences() {
         .frame
         .aa
         .iter()
-        .filter(|it| {
-            ids[it.target as usize] != raster::NO_TRIANGLE
-                && ids[it.source as usize] != raster::NO_TRIANGLE
-        })
+        .filter(|it| ids[it.target as usize] != raster::NO_TRIANGLE)
         .count();
     assert!(
         occlusion > 10,
