@@ -244,7 +244,11 @@ pub(crate) fn tangents_into(
             let mut seen = Vec::new();
             let mut counts = vec![0usize; nv];
             let mut shaded = 0;
-            for p in y0 * w..y1 * w {
+            let (rows, xs) = match frame.touched() {
+                Some(r) => (y0.max(r.y0)..y1.min(r.y1 + 1), r.x0..r.x1 + 1),
+                None => (0..0, 0..0),
+            };
+            for p in rows.flat_map(|y| xs.clone().map(move |x| y * w + x)) {
                 let start = cursor;
                 while cursor < items.len() && items[cursor].target as usize == p {
                     cursor += 1;
@@ -342,8 +346,13 @@ pub(crate) fn tangents_into(
             };
             let mut sources: Vec<Source> = Vec::new();
             let mut keys: Vec<usize> = Vec::new();
-            for y in y0..y1 {
-                for x in 0..w {
+            // Blends lie in the touched rectangle, so it holds every pixel with a tangent.
+            let (rows, xs) = match frame.touched() {
+                Some(r) => (y0.max(r.y0)..y1.min(r.y1 + 1), r.x0..r.x1 + 1),
+                None => (0..0, 0..0),
+            };
+            for y in rows {
+                for x in xs.clone() {
                     let p = y * w + x;
                     let id = ids[p];
                     let start = cursor;

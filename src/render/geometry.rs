@@ -189,6 +189,8 @@ pub(crate) struct Frame {
     /// `NO_TRIANGLE` and `depth` infinite. `None`: nothing drawn.
     pub covered: Option<PixelRect>,
     pub aa: Vec<AaItem>,
+    /// Pixels the blends write; `None` without blends.
+    pub aa_rect: Option<PixelRect>,
 }
 
 impl Frame {
@@ -208,6 +210,7 @@ impl Frame {
             depth: Vec::new(),
             covered: None,
             aa: Vec::new(),
+            aa_rect: None,
         }
     }
 
@@ -270,6 +273,15 @@ impl Frame {
             self.covered = None;
         }
         self.aa.clear();
+        self.aa_rect = None;
+    }
+
+    /// The pixels a render may have drawn or blended: outside it, tangents and adjoints vanish.
+    pub fn touched(&self) -> Option<PixelRect> {
+        match (self.covered, self.aa_rect) {
+            (Some(a), Some(b)) => Some(a.union(b)),
+            (a, b) => a.or(b),
+        }
     }
 }
 

@@ -383,6 +383,7 @@ impl Renderer {
             if let Some(r) = written {
                 shading::mark_dirty(&mut out.background, r);
             }
+            frame.aa_rect = written;
         }
         Ok(())
     }

@@ -148,10 +148,8 @@ pub(crate) fn vjp(
     let nalbedo = if want_albedo { scene.albedo.len() } else { 0 };
 
     // Blends: out[T] += beta (c_S - c_T). Their weight adjoints go straight to the edge
-    // vertices; the target's own colour adjoint joins its pixel's, the source colour's is
-    // taken at the nearest edge point (antialias.rs).
+    // vertices; the source colour's is taken at the nearest edge point (antialias.rs).
     let mut edge_cam = vec![Vector3::zeros(); nv];
-    let mut extra: Vec<(u32, u32, [f64; 3])> = Vec::with_capacity(frame.aa.len());
     for it in &frame.aa {
         let g = adjoint[it.target as usize];
         let gd: f64 = (0..3)
@@ -159,8 +157,6 @@ pub(crate) fn vjp(
             .sum();
         edge_cam[it.edge[0] as usize] += it.dbeta_da * gd;
         edge_cam[it.edge[1] as usize] += it.dbeta_db * gd;
-        let target = it.target as usize;
-        extra.push((it.target, frame.tri_id[target], g.map(|v| -v * it.beta)));
     }
 
     let nbands = h.div_ceil(BAND_ROWS);
@@ -171,28 +167,34 @@ pub(crate) fn vjp(
             |mut acc, band| {
                 let y0 = band * BAND_ROWS;
                 let y1 = (y0 + BAND_ROWS).min(h);
-                let mut cursor = extra.partition_point(|e| (e.0 as usize) < y0 * w);
-                let mut shaded: Vec<(u32, [f64; 3])> = Vec::with_capacity(3);
-                for y in y0..y1 {
-                    for x in 0..w {
+                // Only pixels seeing a triangle have colour adjoints to pass on, and they lie
+                // in the drawn rectangle. A blend leaves its target's own colour the weight
+                // 1 - beta.
+                let aa = &frame.aa;
+                let rows = match frame.covered {
+                    Some(r) => (y0.max(r.y0)..y1.min(r.y1 + 1), r.x0..r.x1 + 1),
+                    None => (0..0, 0..0),
+                };
+                for y in rows.0 {
+                    let xs = rows.1.clone();
+                    let mut cursor =
+                        aa.partition_point(|it| (it.target as usize) < y * w + xs.start);
+                    for x in xs {
                         let p = y * w + x;
-                        shaded.clear();
-                        shaded.push((frame.tri_id[p], adjoint[p]));
-                        while cursor < extra.len() && extra[cursor].0 as usize == p {
-                            let (_, tri, ge) = extra[cursor];
-                            match shaded.iter_mut().find(|s| s.0 == tri) {
-                                Some(s) => (0..3).for_each(|c| s.1[c] += ge[c]),
-                                None => shaded.push((tri, ge)),
+                        let g0 = adjoint[p];
+                        let mut g = g0;
+                        while cursor < aa.len() && aa[cursor].target as usize == p {
+                            for c in 0..3 {
+                                g[c] -= aa[cursor].beta * g0[c];
                             }
                             cursor += 1;
                         }
-                        for &(id, g) in &shaded {
-                            if id == NO_TRIANGLE || g == [0.0; 3] {
-                                continue;
-                            }
-                            let l = local(frame, camera, scene, id as usize, x, y, true);
-                            add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
+                        let id = frame.tri_id[p];
+                        if id == NO_TRIANGLE || g == [0.0; 3] {
+                            continue;
                         }
+                        let l = local(frame, camera, scene, id as usize, x, y, true);
+                        add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
                     }
                 }
                 let a = frame.aa.partition_point(|it| (it.target as usize) < y0 * w);

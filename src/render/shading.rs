@@ -33,6 +33,7 @@ pub(crate) struct Local {
     pub footprint: Footprint,
 }
 
+#[inline]
 pub(crate) fn local(
     frame: &Frame,
     camera: &PinholeCamera,
@@ -53,6 +54,7 @@ pub(crate) fn local(
 }
 
 /// As `local`, through any ray `r` (unit z), e.g. through an edge point between pixel centres.
+#[inline]
 pub(crate) fn local_ray(
     frame: &Frame,
     _camera: &PinholeCamera,
