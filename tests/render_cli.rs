@@ -37,3 +37,18 @@ fn tangents_match_central_differences_on_a_turned_face() {
     ]);
     assert!(e < 1e-3, "max relative error {e}");
 }
+
+/// Poses that failed before the edge bands (1.0 at the first: upper-lip triangles fold and swap
+/// depth order; 2.6e-3 at the second). What remains at the default step is not antialiasing but
+/// kinks of the vertex-interpolated albedo and normals where a pixel centre crosses an interior
+/// mesh edge (measured 2.5e-3 and 2.3e-3, docs/accuracy.md "Renderer"), so the bound is 5e-3.
+#[test]
+fn tangents_match_central_differences_at_poses_that_failed_before() {
+    for pose in [
+        "--pose=3.2,-0.3,0,0,0.01,0.55",
+        "--pose=3.1426,0.002,0.001,0.0003,-0.0055,0.621",
+    ] {
+        let e = max_relative_error(&[pose]);
+        assert!(e < 5e-3, "{pose}: max relative error {e}");
+    }
+}

@@ -239,6 +239,72 @@ fn vertex_tangents_match_central_differences() {
     }
 }
 
+/// Two flat-coloured bumpy spheres, one partly behind the other, under uniform light: each
+/// surface renders as a constant, so the image varies only through the edge bands and the
+/// check isolates the antialiasing. Steps up to 1e-5 m move edges by ~1e-2 px, so the central
+/// differences straddle many pixel-centre crossings and band hand-offs between edges; with a
+/// discontinuous or kinked band they would not agree.
+#[test]
+fn edge_bands_are_differentiable_at_coarse_steps() {
+    let a = primitives::transformed(
+        &primitives::bumpy_sphere(0.1, 20, 28, 0.25),
+        &RigidTransform::from_rt([0.4, 0.7, 0.2, 0.03, -0.005, 0.5]),
+    );
+    let b = primitives::transformed(
+        &primitives::bumpy_sphere(0.08, 16, 24, 0.2),
+        &RigidTransform::from_rt([0.1, -0.3, 0.5, -0.06, 0.01, 0.6]),
+    );
+    let na = a.positions.len();
+    let mut positions = a.positions.clone();
+    positions.extend(&b.positions);
+    let mut triangles = a.triangles.clone();
+    triangles.extend(b.triangles.iter().map(|t| t.map(|v| v + na as u32)));
+    let mesh = TriangleMesh {
+        positions,
+        triangles,
+        uvs: None,
+    };
+    let colours = (0..mesh.positions.len())
+        .map(|i| {
+            if i < na {
+                [0.8, 0.5, 0.3]
+            } else {
+                [0.2, 0.6, 0.9]
+            }
+        })
+        .collect();
+    let setup = Setup::new(
+        mesh,
+        Albedo::PerVertex(colours),
+        ShLighting::uniform([1.0; 3]),
+        Background::Colour([0.1, 0.2, 0.3]),
+    );
+    let renderer = Renderer::new(camera(160, 120, 220.0), RenderOptions::default());
+    let render = renderer.render(&setup.scene()).unwrap();
+    let ids = &render.frame.tri_id;
+    let occlusion = render
+        .frame
+        .aa
+        .iter()
+        .filter(|it| ids[it.target as usize] != raster::NO_TRIANGLE)
+        .count();
+    assert!(occlusion > 10, "needs occlusion blends, has {occlusion}");
+    let vt = vertex_tangents(&setup.mesh);
+    let params = ParameterSet {
+        vertex: Some(&vt),
+        ..Default::default()
+    };
+    let tan = renderer.tangents(&setup.scene(), &render, &params).unwrap();
+    for h in [1e-7, 1e-6, 1e-5] {
+        for (k, name) in vt.names.iter().enumerate() {
+            let fd = central_difference(&renderer, &setup, h, move_vertices(&vt.tangents[k]));
+            let err = relative_l2(&tan.images[k].to_dense(), &fd);
+            eprintln!("step {h:e} {name}: relative L2 error {err:.2e}");
+            assert!(err < 1e-3, "step {h:e} {name}: relative L2 error {err}");
+        }
+    }
+}
+
 #[test]
 fn vertex_tangents_of_textured_surface_match_central_differences() {
     let setup = bumpy_setup(true);
