@@ -160,8 +160,10 @@ pub(crate) fn vjp(
     }
 
     let nbands = h.div_ceil(BAND_ROWS);
+    // Few folds: each holds per-triangle sums that the reduction adds up.
     let acc = (0..nbands)
         .into_par_iter()
+        .with_min_len(nbands.div_ceil(8).max(1))
         .fold(
             || Accum::new(ntri, nv, nalbedo),
             |mut acc, band| {

@@ -125,8 +125,18 @@ impl ShLighting {
 
     /// `shade(n)` and its gradient per channel with respect to the unit normal, as a polynomial
     /// in n (the caller projects onto the tangent plane).
+    #[cfg(test)]
     pub(crate) fn shade_with_gradient(&self, n: &Vector3<f64>) -> ([f64; 3], [[f64; 3]; 3]) {
-        let t = sh_transfer(n);
+        self.shade_with_gradient_from(n, &sh_transfer(n))
+    }
+
+    /// As `shade_with_gradient`, given `t = sh_transfer(n)`.
+    #[inline]
+    pub(crate) fn shade_with_gradient_from(
+        &self,
+        n: &Vector3<f64>,
+        t: &[f64; SH_COUNT],
+    ) -> ([f64; 3], [[f64; 3]; 3]) {
         let g = sh_basis_gradient(n);
         let mut out = [0.0; 3];
         let mut grad = [[0.0; 3]; 3];

@@ -113,7 +113,7 @@ pub(crate) fn local_ray(
         }
     }
     if derivs {
-        let (shade, grad) = scene.lighting.shade_with_gradient(&n);
+        let (shade, grad) = scene.lighting.shade_with_gradient_from(&n, &transfer);
         out.shade = shade;
         for ch in 0..3 {
             let g = Vector3::from(grad[ch]);
