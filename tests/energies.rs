@@ -325,15 +325,19 @@ fn crop_camera_path_equals_full_frame_path() {
     println!(
         "aligned crop: landmarks median {med:.2e} px, max {max:.2e} px apart; Jacobian columns {jac:.2e}"
     );
-    // Measured 2.6e-3 px and 1.8e-2: the crop border pixels' antialiasing (no partner outside the
-    // crop) differ, and FaceMesh amplifies tiny input differences in its derivative.
+    // Measured 0 and 0 with the edge-band antialiasing (2.6e-3 px and 1.8e-2 with the earlier
+    // pair rule, whose crop-border pixels had no partner outside the crop).
     assert!(max < 1e-2 && jac < 5e-2, "max {max} px, Jacobian {jac}");
     let [a, b] = both_paths(&s, cam, obs, &x);
     let (med, max, jac) = compare(&a, &b);
     println!(
         "detector crop: landmarks median {med:.3} px, max {max:.3} px apart; Jacobian columns {jac:.3}"
     );
-    assert!(med < 0.5 && max < 4.0, "median {med} max {max}");
+    // Measured median 1.07 px, max 2.65 px. The edge band spreads silhouettes half a pixel
+    // outward on average in the render's own pixels (docs/conventions.md, "Rendering"): half a
+    // crop pixel (~0.95 plate pixels) in the crop render, half a plate pixel in the full frame
+    // (median 0.38 px with the earlier, unbiased pair rule).
+    assert!(med < 1.5 && max < 4.0, "median {med} max {max}");
 }
 
 fn rotation_error_deg(a: &Pose, b: &Pose) -> f64 {
