@@ -69,8 +69,25 @@ fn heatmap_landmarks_find_dots_through_a_rolled_crop() {
     }
 }
 
+/// `dots_plate` over a smooth, non-constant background. On a flat background every 2x2 max-pool
+/// window is a tie (the f32 network breaks it by rounding, a central difference by the tangent's
+/// sign), so the function is not differentiable there and no oracle can check the JVP.
+fn textured_dots_plate(w: usize, h: usize, dots: &[[f64; 2]; 3]) -> FloatImage {
+    let mut img = dots_plate(w, h, dots);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                let (xf, yf, cf) = (x as f64, y as f64, c as f64);
+                let ripple = 6.0 * (0.37 * xf + 0.23 * yf + cf).sin()
+                    + 4.0 * (0.11 * xf - 0.29 * yf + 2.0 * cf).cos();
+                img.data[(y * w + x) * 3 + c] += ripple as f32;
+            }
+        }
+    }
+    img
+}
+
 #[test]
-#[ignore = "known failure, open in issue 4: the f32 JVP is 3.4e-3 off the f64 oracle on the tiny heatmap model (bar 1e-4); run with --ignored"]
 fn heatmap_jvp_matches_f64_central_differences() {
     let (net, path) = fixture();
     let reference = ReferenceGraph::load(&path).unwrap();
@@ -82,7 +99,7 @@ fn heatmap_jvp_matches_f64_central_differences() {
     let m = crop.crop_to_plate(64);
     // dots between cell centres, so several patch cells carry weight
     let dots = [[4.4, 6.3], [10.6, 3.5], [8.3, 11.6]].map(|c| m.apply(heatmap_to_crop(c, 16, 64)));
-    let plate = dots_plate(150, 120, &dots);
+    let plate = textured_dots_plate(150, 120, &dots);
     let tangents: Vec<FloatImage> = (0..3)
         .map(|k| {
             let mut t = FloatImage::zeros(150, 120, 3);
@@ -150,5 +167,5 @@ fn heatmap_jvp_matches_f64_central_differences() {
         worst = worst.max(diff / scale);
     }
     println!("max relative error: {worst:.3e}");
-    assert!(worst < 1e-4, "relative error {worst}");
+    assert!(worst < 1e-5, "relative error {worst}");
 }
