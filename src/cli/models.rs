@@ -38,6 +38,16 @@ pub enum ModelsCommand {
         #[arg(long)]
         save_input: Option<PathBuf>,
     },
+    /// Per-op times of the native engine on the FaceMesh astronaut crop: the forward pass, or
+    /// the JVP with `--tangents P`; ops sorted by time, then totals per op kind.
+    Profile {
+        /// Timed calls (after warm-up); each op's median is reported.
+        #[arg(long, default_value_t = 50)]
+        reps: usize,
+        /// Profile the JVP with this many tangents instead of the forward pass.
+        #[arg(long)]
+        tangents: Option<usize>,
+    },
 }
 
 fn print_status(s: &[ModelStatus]) {
@@ -79,6 +89,7 @@ pub fn run(cmd: ModelsCommand) -> anyhow::Result<()> {
             tangents,
             save_input,
         } => bench(&store, reps, &tangents, save_input)?,
+        ModelsCommand::Profile { reps, tangents } => profile(&store, reps, tangents)?,
     }
     Ok(())
 }
@@ -94,15 +105,8 @@ fn median_ms(reps: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::
     Ok(t[t.len() / 2])
 }
 
-/// Prints one JSON object: medians in ms of FaceMesh forward and JVP per P, on the astronaut
-/// face crop (the same crop as tests/networks.rs), for each engine (tract, native).
-fn bench(
-    store: &ModelStore,
-    reps: usize,
-    ps: &[usize],
-    save_input: Option<PathBuf>,
-) -> anyhow::Result<()> {
-    let reps = reps.max(1);
+/// The astronaut face crop FaceMesh runs on in tests/networks.rs, as a 1x192x192x3 input.
+fn facemesh_input() -> anyhow::Result<ArrayD<f32>> {
     let path = astronaut_png()?;
     let img = image::open(&path)
         .with_context(|| path.display().to_string())?
@@ -116,7 +120,83 @@ fn bench(
         (0.0, 1.0),
         true,
     );
-    let x = ArrayD::from_shape_vec(IxDyn(&x.shape), x.data)?;
+    Ok(ArrayD::from_shape_vec(IxDyn(&x.shape), x.data)?)
+}
+
+/// Prints the native engine's per-op medians, slowest first, and the totals per op kind.
+fn profile(store: &ModelStore, reps: usize, tangents: Option<usize>) -> anyhow::Result<()> {
+    use facesolve::networks::tensor::{Tensor, TensorEngine};
+    let x = facemesh_input()?;
+    let files = store.model(ModelId::FaceMesh)?;
+    let net = facesolve::networks::NativeNetwork::load(&files.onnx)?;
+    let x = Tensor {
+        shape: x.shape().to_vec(),
+        data: x.iter().copied().collect(),
+    };
+    let t = tangents.map(|p| {
+        let t = test_tangents(&x.shape, p);
+        Tensor {
+            shape: t.shape().to_vec(),
+            data: t.iter().copied().collect(),
+        }
+    });
+    for _ in 0..5 {
+        match &t {
+            None => drop(net.forward(&x)?),
+            Some(t) => drop(net.jvp(&x, t)?),
+        }
+    }
+    let ops = net.profile(&x, t.as_ref(), reps)?;
+    let whole = median_ms(reps, || {
+        match &t {
+            None => drop(net.forward(&x)?),
+            Some(t) => drop(net.jvp(&x, t)?),
+        }
+        Ok(())
+    })?;
+    let total: f64 = ops.iter().map(|o| o.seconds).sum();
+    let what = tangents.map_or("forward".to_string(), |p| format!("JVP P={p}"));
+    println!(
+        "FaceMesh native {what}: whole call {whole:.3} ms, sum of per-op medians {:.3} ms over {} ops ({} threads)",
+        total * 1e3,
+        ops.len(),
+        facesolve::networks::engine::thread_count()
+    );
+    let mut by_kind: Vec<(&str, f64, usize)> = Vec::new();
+    for o in &ops {
+        match by_kind.iter_mut().find(|(k, _, _)| *k == o.kind) {
+            Some(e) => {
+                e.1 += o.seconds;
+                e.2 += 1;
+            }
+            None => by_kind.push((o.kind, o.seconds, 1)),
+        }
+    }
+    by_kind.sort_by(|a, b| b.1.total_cmp(&a.1));
+    for (k, s, n) in &by_kind {
+        println!(
+            "  {k:<18} {n:>3} ops {:>8.3} ms {:>5.1}%",
+            s * 1e3,
+            100.0 * s / total
+        );
+    }
+    println!("per op, in plan order:");
+    for (i, o) in ops.iter().enumerate() {
+        println!("  {i:>3} {:>8.1} us  {}", o.seconds * 1e6, o.op);
+    }
+    Ok(())
+}
+
+/// Prints one JSON object: medians in ms of FaceMesh forward and JVP per P, on the astronaut
+/// face crop (the same crop as tests/networks.rs), for each engine (tract, native).
+fn bench(
+    store: &ModelStore,
+    reps: usize,
+    ps: &[usize],
+    save_input: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let reps = reps.max(1);
+    let x = facemesh_input()?;
     if let Some(out) = save_input {
         let bytes: Vec<u8> = x.iter().flat_map(|v| v.to_le_bytes()).collect();
         std::fs::write(&out, bytes).with_context(|| out.display().to_string())?;

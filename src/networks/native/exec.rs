@@ -5,21 +5,57 @@
 use super::kernels::{self, Pool};
 use super::plan::{Op, Plan};
 
+/// One thread's tangent buffers (per plan slot) and patch scratch.
+#[derive(Default)]
+struct Lane {
+    tan: Vec<Vec<f32>>,
+    col: Vec<f32>,
+}
+
+/// What an op's tangents need from the primal, kept from the JVP's primal pass.
+#[derive(Clone, Default)]
+struct Gate {
+    kind: GateKind,
+    f: Vec<f32>,
+    bits: Vec<u16>,
+}
+
+#[derive(Clone, Copy, Default, PartialEq)]
+enum GateKind {
+    #[default]
+    None,
+    /// `f`: the pre-activation, whose signs pick the activation's gains.
+    Sign,
+    /// `bits`: those signs as bits per 16-channel vector (AVX-512 kernels).
+    Bits,
+    /// `f`: a max-pool's shares ([`kernels::Pool::shares`]).
+    Shares,
+    /// `bits`: a tie-free max-pool's selection masks (AVX-512 kernels).
+    Masks,
+}
+
 /// Buffers reused across calls: one per plan slot for the primal and for the tangents, and
 /// the patch matrix scratch.
 #[derive(Default)]
 pub(crate) struct Workspace {
     prim: Vec<Vec<f32>>,
-    tan: Vec<Vec<f32>>,
     col: Vec<f32>,
+    /// Tangent buffers, one set per thread of the JVP's tangent pass.
+    lanes: Vec<Lane>,
+    /// Per op, what the JVP's tangents need from the primal.
+    gates: Vec<Gate>,
+    /// Use the AVX-512 kernels where the CPU has them (else the portable ones).
+    fast: bool,
 }
 
 impl Workspace {
-    pub fn new(slots: usize) -> Self {
+    pub fn new(slots: usize, fast: bool) -> Self {
         Workspace {
             prim: vec![Vec::new(); slots],
-            tan: vec![Vec::new(); slots],
             col: Vec::new(),
+            lanes: Vec::new(),
+            gates: Vec::new(),
+            fast,
         }
     }
 }
@@ -53,11 +89,10 @@ fn take(v: &mut [Vec<f32>], slot: usize, len: usize) -> Vec<f32> {
     b
 }
 
-/// One op on `b` batch entries of one buffer set (the primal with b = 1, or the tangents
-/// without bias when `linear`).
-fn run_linear_part(op: &Op, bufs: &[Vec<f32>], y: &mut [f32], b: usize, col: &mut Vec<f32>) {
+/// One op other than a convolution or max-pool on `b` batch entries of one buffer set.
+fn run_linear_part(op: &Op, bufs: &[Vec<f32>], y: &mut [f32], b: usize) {
     match op {
-        Op::Conv(cv) => kernels::conv(&bufs[cv.x], y, b, cv, col),
+        Op::Conv(_) => unreachable!("convolutions run with their epilogue"),
         Op::Add { a, n, .. } => y.copy_from_slice(&bufs[*a][..b * n]),
         Op::Act { x, n, .. } => y.copy_from_slice(&bufs[*x][..b * n]),
         Op::MaxPool { .. } => unreachable!("max-pools are not linear"),
@@ -119,21 +154,24 @@ fn primal(op: &Op, ws: &mut Workspace, pre_activation: bool) {
     let ys = &mut y[..len];
     if let Some((x, pool)) = pool_of(op) {
         pool.forward(&ws.prim[x], ys, 1);
+    } else if let Op::Conv(cv) = op {
+        let epi = kernels::Epilogue {
+            bias: Some(&cv.bias),
+            res: cv.res.map(|r| &ws.prim[r][..len]),
+            act: if pre_activation {
+                None
+            } else {
+                cv.act.as_ref()
+            },
+            gate: None,
+            bits: None,
+            per_entry: cv.oh * cv.ow,
+        };
+        kernels::conv(&ws.prim[cv.x], ys, 1, cv, &mut ws.col, &epi, ws.fast);
     } else {
-        run_linear_part(op, &ws.prim, ys, 1, &mut ws.col);
+        run_linear_part(op, &ws.prim, ys, 1);
         let c = channels(op);
         match op {
-            Op::Conv(cv) => kernels::primal_epilogue(
-                ys,
-                c,
-                Some(&cv.bias),
-                cv.res.map(|r| &ws.prim[r][..len]),
-                if pre_activation {
-                    None
-                } else {
-                    cv.act.as_ref()
-                },
-            ),
             Op::Add { b, act, .. } => kernels::primal_epilogue(
                 ys,
                 c,
@@ -161,12 +199,24 @@ fn activation(op: &Op) -> Option<&super::plan::Act> {
 
 /// Runs the forward pass on a batch-1 input; returns the outputs' data.
 pub(crate) fn forward(plan: &Plan, ws: &mut Workspace, x: &[f32]) -> Vec<Vec<f32>> {
+    forward_timed(plan, ws, x, |_, _| {})
+}
+
+/// [`forward`], calling `done(op index, seconds)` after each op (for profiles).
+pub(crate) fn forward_timed(
+    plan: &Plan,
+    ws: &mut Workspace,
+    x: &[f32],
+    mut done: impl FnMut(usize, f64),
+) -> Vec<Vec<f32>> {
     let n = x.len();
     let mut input = take(&mut ws.prim, plan.input_slot, n);
     input[..n].copy_from_slice(x);
     ws.prim[plan.input_slot] = input;
-    for op in &plan.ops {
+    for (i, op) in plan.ops.iter().enumerate() {
+        let start = std::time::Instant::now();
         primal(op, ws, false);
+        done(i, start.elapsed().as_secs_f64());
     }
     plan.outputs
         .iter()
@@ -182,53 +232,200 @@ pub(crate) fn jvp(
     t: &[f32],
     p: usize,
 ) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    jvp_timed(plan, ws, x, t, p, |_, _| {})
+}
+
+/// Tangent entries pushed through the whole network together. Small groups keep the early
+/// 96x96 layers' tangents in the cores' caches; the batch still amortises the late layers'
+/// per-op costs (docs/benchmarks.md, "Networks").
+fn tangent_group(p: usize) -> usize {
+    std::env::var("FACESOLVE_NATIVE_GROUP")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .filter(|&g| g >= 1)
+        .unwrap_or(1)
+        .min(p)
+}
+
+/// [`jvp`], calling `done(op index, seconds)` once per op (primal and all tangents).
+///
+/// Two passes: the primal, keeping per op what the tangents need from it (the pre-activation,
+/// whose signs pick the activation's gains, and the max-pools' shares), then the tangents in
+/// groups of [`tangent_group`] entries through all ops.
+pub(crate) fn jvp_timed(
+    plan: &Plan,
+    ws: &mut Workspace,
+    x: &[f32],
+    t: &[f32],
+    p: usize,
+    mut done: impl FnMut(usize, f64),
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let n = x.len();
+    let mut seconds = vec![0.0f64; plan.ops.len()];
     let mut input = take(&mut ws.prim, plan.input_slot, n);
     input[..n].copy_from_slice(x);
     ws.prim[plan.input_slot] = input;
-    let mut tin = take(&mut ws.tan, plan.input_slot, p * n);
-    tin[..p * n].copy_from_slice(t);
-    ws.tan[plan.input_slot] = tin;
-    for op in &plan.ops {
+    if ws.gates.len() < plan.ops.len() {
+        ws.gates.resize(plan.ops.len(), Gate::default());
+    }
+    for (i, op) in plan.ops.iter().enumerate() {
+        let start = std::time::Instant::now();
         let act = activation(op);
         // Primal up to the activation: z, whose signs give the tangents' gains.
         primal(op, ws, act.is_some());
         let len = out_len(op);
-        let mut ty = take(&mut ws.tan, op.output(), p * len);
-        let tys = &mut ty[..p * len];
+        let fast = kernels::fast_kernels(ws.fast);
+        let gate = &mut ws.gates[i];
+        gate.kind = GateKind::None;
         if let Some((x, pool)) = pool_of(op) {
-            pool.tangent(&ws.prim[x], &ws.prim[op.output()], &ws.tan[x], tys, p);
-        } else {
-            run_linear_part(op, &ws.tan, tys, p, &mut ws.col);
-            let res = match op {
-                Op::Conv(cv) => cv.res,
-                Op::Add { b, .. } => Some(*b),
-                _ => None,
-            };
-            kernels::tangent_epilogue(
-                tys,
-                len,
-                channels(op),
-                res.map(|r| &ws.tan[r][..p * len]),
-                &ws.prim[op.output()][..len],
-                act,
-            );
-        }
-        ws.tan[op.output()] = ty;
-        if let Some(a) = act {
+            #[cfg(target_arch = "x86_64")]
+            if fast
+                && super::avx512::pool_masks(
+                    &pool,
+                    &ws.prim[x],
+                    &ws.prim[op.output()],
+                    &mut gate.bits,
+                )
+            {
+                gate.kind = GateKind::Masks;
+            }
+            if gate.kind == GateKind::None {
+                pool.shares(&ws.prim[x], &ws.prim[op.output()], &mut gate.f);
+                gate.kind = GateKind::Shares;
+            }
+        } else if let Some(a) = act {
+            let z = &ws.prim[op.output()][..len];
+            #[cfg(target_arch = "x86_64")]
+            if fast && matches!(op, Op::Conv(_)) {
+                super::avx512::sign_bits(z, channels(op), &mut gate.bits);
+                gate.kind = GateKind::Bits;
+            }
+            if gate.kind == GateKind::None {
+                gate.f.clear();
+                gate.f.extend_from_slice(z);
+                gate.kind = GateKind::Sign;
+            }
             let y = &mut ws.prim[op.output()][..len];
             kernels::primal_epilogue(y, channels(op), None, None, Some(a));
         }
+        seconds[i] += start.elapsed().as_secs_f64();
     }
-    let outs = plan
+    let outs: Vec<Vec<f32>> = plan
         .outputs
         .iter()
         .map(|o| ws.prim[o.slot][..o.shape.iter().product::<usize>()].to_vec())
         .collect();
-    let tans = plan
+    // The tangents: each thread takes a contiguous share of the entries through the whole
+    // network with every op on that thread (no fork/join per op, and each core's cache keeps
+    // its own entry's activations).
+    let lanes = kernels::threads().clamp(1, p);
+    let per = p.div_ceil(lanes);
+    let lanes = p.div_ceil(per);
+    if ws.lanes.len() < lanes {
+        ws.lanes.resize_with(lanes, Lane::default);
+    }
+    let mut tans: Vec<Vec<f32>> = plan
         .outputs
         .iter()
-        .map(|o| ws.tan[o.slot][..p * o.shape.iter().product::<usize>()].to_vec())
+        .map(|o| vec![0.0; p * o.shape.iter().product::<usize>()])
         .collect();
+    let mut lane_outs: Vec<Vec<&mut [f32]>> = (0..lanes).map(|_| Vec::new()).collect();
+    for (o, out) in plan.outputs.iter().zip(&mut tans) {
+        let len = o.shape.iter().product::<usize>();
+        for (l, chunk) in out.chunks_mut(per * len).enumerate() {
+            lane_outs[l].push(chunk);
+        }
+    }
+    let group = tangent_group(per);
+    let (gates, fast) = (&ws.gates[..], ws.fast);
+    let run_lane = |l: usize, lane: &mut Lane, outs: Vec<&mut [f32]>| {
+        let mut secs = vec![0.0f64; plan.ops.len()];
+        let (first, count) = (l * per, per.min(p - l * per));
+        if lane.tan.len() < plan.slot_len.len() {
+            lane.tan.resize(plan.slot_len.len(), Vec::new());
+        }
+        let mut outs = outs;
+        for g0 in (0..count).step_by(group) {
+            let g = group.min(count - g0);
+            let e = first + g0;
+            let mut tin = take(&mut lane.tan, plan.input_slot, g * n);
+            tin[..g * n].copy_from_slice(&t[e * n..(e + g) * n]);
+            lane.tan[plan.input_slot] = tin;
+            for (i, op) in plan.ops.iter().enumerate() {
+                let start = std::time::Instant::now();
+                tangents(op, lane, &gates[i], g, fast);
+                secs[i] += start.elapsed().as_secs_f64();
+            }
+            for (o, out) in plan.outputs.iter().zip(outs.iter_mut()) {
+                let len = o.shape.iter().product::<usize>();
+                out[g0 * len..(g0 + g) * len].copy_from_slice(&lane.tan[o.slot][..g * len]);
+            }
+        }
+        secs
+    };
+    let lane_secs: Vec<Vec<f64>> = if lanes == 1 {
+        let outs = lane_outs.pop().expect("one lane");
+        vec![run_lane(0, &mut ws.lanes[0], outs)]
+    } else {
+        use rayon::prelude::*;
+        ws.lanes[..lanes]
+            .par_iter_mut()
+            .zip(lane_outs)
+            .enumerate()
+            .map(|(l, (lane, outs))| kernels::serial(|| run_lane(l, lane, outs)))
+            .collect()
+    };
+    // Per op: thread time averaged over the lanes (they run side by side).
+    for secs in &lane_secs {
+        for (s, &x) in seconds.iter_mut().zip(secs) {
+            *s += x / lanes as f64;
+        }
+    }
+    for (i, s) in seconds.into_iter().enumerate() {
+        done(i, s);
+    }
     (outs, tans)
+}
+
+/// The tangents of one op for `b` entries, from the primal's gate of that op.
+fn tangents(op: &Op, ws: &mut Lane, gate: &Gate, b: usize, fast: bool) {
+    let act = activation(op);
+    let len = out_len(op);
+    let mut ty = take(&mut ws.tan, op.output(), b * len);
+    let tys = &mut ty[..b * len];
+    let sign = (gate.kind == GateKind::Sign).then(|| &gate.f[..len]);
+    if let Some((x, pool)) = pool_of(op) {
+        match gate.kind {
+            #[cfg(target_arch = "x86_64")]
+            GateKind::Masks => super::avx512::pool_tangent(&pool, &gate.bits, &ws.tan[x], tys, b),
+            _ => pool.tangent(&gate.f, &ws.tan[x], tys, b),
+        }
+    } else if let Op::Conv(cv) = op {
+        let epi = kernels::Epilogue {
+            bias: None,
+            res: cv.res.map(|r| &ws.tan[r][..b * len]),
+            act,
+            gate: sign,
+            bits: (gate.kind == GateKind::Bits).then_some(&gate.bits[..]),
+            per_entry: cv.oh * cv.ow,
+        };
+        kernels::conv(&ws.tan[cv.x], tys, b, cv, &mut ws.col, &epi, fast);
+    } else {
+        run_linear_part(op, &ws.tan, tys, b);
+        let res = match op {
+            Op::Add { b, .. } => Some(*b),
+            _ => None,
+        };
+        if act.is_some() || res.is_some() {
+            kernels::tangent_epilogue(
+                tys,
+                len,
+                channels(op),
+                res.map(|r| &ws.tan[r][..b * len]),
+                sign,
+                act,
+            );
+        }
+    }
+    ws.tan[op.output()] = ty;
 }

@@ -11,6 +11,32 @@ use super::plan::{Act, Conv};
 /// more than it saves on FaceMesh's small late layers).
 const PAR_MIN: usize = 1 << 14;
 
+thread_local! {
+    /// Set while a thread runs its own share of a JVP's tangents: ops then stay on it.
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Threads an op may split over: the pool's, or 1 inside [`serial`].
+pub(crate) fn threads() -> usize {
+    if SERIAL.with(|s| s.get()) {
+        1
+    } else {
+        rayon::current_num_threads()
+    }
+}
+
+/// Runs `f` with every op on the calling thread.
+pub(crate) fn serial<R>(f: impl FnOnce() -> R) -> R {
+    struct Reset(bool);
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            SERIAL.with(|s| s.set(self.0));
+        }
+    }
+    let _reset = Reset(SERIAL.with(|s| s.replace(true)));
+    f()
+}
+
 /// Compiles `$body` three times (AVX-512, AVX2+FMA, baseline) and picks one at run time.
 macro_rules! simd {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
@@ -44,7 +70,7 @@ macro_rules! simd {
 
 /// Rows of `row` values of `y`, in parallel when there is enough work.
 fn for_rows(y: &mut [f32], row: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
-    if y.len() >= PAR_MIN && rayon::current_num_threads() > 1 {
+    if y.len() >= PAR_MIN && threads() > 1 {
         let per_task = (PAR_MIN / row).max(1) * row;
         y.par_chunks_mut(per_task)
             .enumerate()
@@ -71,7 +97,7 @@ pub(crate) fn matmul(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut
         c[..m * n].fill(0.0);
         return;
     }
-    let threads = rayon::current_num_threads();
+    let threads = threads();
     let par = if threads > 1 && m * n * k >= 1 << 17 {
         gemm::Parallelism::Rayon(threads)
     } else {
@@ -172,9 +198,81 @@ pub(crate) fn im2col(x: &[f32], col: &mut [f32], b: usize, cv: &Conv) {
     });
 }
 
-/// A convolution's raw output (no bias) for `b` batch entries; `col` is scratch for patches.
-pub(crate) fn conv(x: &[f32], y: &mut [f32], b: usize, cv: &Conv, col: &mut Vec<f32>) {
+/// What happens to the accumulated convolution before it is stored, per output value at pixel
+/// `q` (counted over the whole batch) and channel `o`: `v += bias[o]; v += res[q, o];` then the
+/// activation's gain, chosen by the sign of `v` itself or, for tangents, of the primal
+/// pre-activation `gate[q % per_entry, o]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Epilogue<'a> {
+    pub bias: Option<&'a [f32]>,
+    pub res: Option<&'a [f32]>,
+    pub act: Option<&'a Act>,
+    pub gate: Option<&'a [f32]>,
+    /// The gate as sign bits per pixel and 16-channel vector (AVX-512 kernels only; see
+    /// `avx512::sign_bits`), used instead of `gate` when given.
+    pub bits: Option<&'a [u16]>,
+    /// Output pixels per batch entry (the gate's pixel count).
+    pub per_entry: usize,
+}
+
+impl Epilogue<'_> {
+    /// Applies the epilogue to a raw convolution output `y` of `c` channels.
+    fn apply(&self, y: &mut [f32], c: usize) {
+        match self.gate {
+            None => primal_epilogue(y, c, self.bias, self.res, self.act),
+            Some(z) => {
+                debug_assert!(self.bias.is_none(), "tangents carry no bias");
+                let n = self.per_entry * c;
+                tangent_epilogue(y, n, c, self.res, Some(&z[..n]), self.act)
+            }
+        }
+    }
+}
+
+/// Whether the AVX-512 kernels run: asked for (`fast`) and the CPU has them.
+pub(crate) fn fast_kernels(fast: bool) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        fast && super::avx512::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = fast;
+        false
+    }
+}
+
+/// `y = epilogue(conv(x))` for `b` batch entries; `col` is scratch for patches; `fast` picks
+/// the AVX-512 kernels (when the CPU has them).
+pub(crate) fn conv(
+    x: &[f32],
+    y: &mut [f32],
+    b: usize,
+    cv: &Conv,
+    col: &mut Vec<f32>,
+    epi: &Epilogue,
+    fast: bool,
+) {
     let m = b * cv.oh * cv.ow;
+    #[cfg(target_arch = "x86_64")]
+    if fast_kernels(fast) && cv.ic <= super::avx512::MAX_IC {
+        use super::avx512;
+        match cv.kind {
+            super::plan::ConvKind::Depthwise => {
+                avx512::depthwise(x, y, b, cv, epi.bias);
+                if epi.res.is_some() || epi.act.is_some() {
+                    let rest = Epilogue { bias: None, ..*epi };
+                    rest.apply(&mut y[..m * cv.oc], cv.oc);
+                }
+            }
+            _ => avx512::conv(x, y, b, cv, epi),
+        }
+        return;
+    }
+    assert!(
+        epi.bits.is_none(),
+        "sign-bit gates need the AVX-512 kernels"
+    );
     match cv.kind {
         super::plan::ConvKind::Pointwise => matmul(m, cv.ic, cv.oc, x, &cv.w, y),
         super::plan::ConvKind::Depthwise => depthwise(x, y, b, cv),
@@ -198,6 +296,7 @@ pub(crate) fn conv(x: &[f32], y: &mut [f32], b: usize, cv: &Conv, col: &mut Vec<
             }
         }
     }
+    epi.apply(&mut y[..m * cv.oc], cv.oc);
 }
 
 simd! {
@@ -234,7 +333,7 @@ pub(crate) fn primal_epilogue(
         return;
     }
     let chunk = (PAR_MIN / c).max(1) * c;
-    if y.len() >= PAR_MIN && rayon::current_num_threads() > 1 {
+    if y.len() >= PAR_MIN && threads() > 1 {
         y.par_chunks_mut(chunk).enumerate().for_each(|(t, part)| {
             let r = res.map(|r| &r[t * chunk..t * chunk + part.len()]);
             primal_rows(part, c, bias, r, act);
@@ -268,7 +367,7 @@ pub(crate) fn tangent_epilogue(
     n: usize,
     c: usize,
     res: Option<&[f32]>,
-    z: &[f32],
+    z: Option<&[f32]>,
     act: Option<&Act>,
 ) {
     if res.is_none() && act.is_none() {
@@ -276,10 +375,10 @@ pub(crate) fn tangent_epilogue(
     }
     let run = |e: usize, part: &mut [f32], off: usize| {
         let r = res.map(|r| &r[e * n + off..e * n + off + part.len()]);
-        tangent_rows(part, c, r, Some(&z[off..off + part.len()]), act);
+        tangent_rows(part, c, r, z.map(|z| &z[off..off + part.len()]), act);
     };
     let chunk = (PAR_MIN / c).max(1) * c;
-    if t.len() >= PAR_MIN && rayon::current_num_threads() > 1 {
+    if t.len() >= PAR_MIN && threads() > 1 {
         t.par_chunks_mut(n).enumerate().for_each(|(e, entry)| {
             entry
                 .par_chunks_mut(chunk)
@@ -333,29 +432,69 @@ impl Pool {
         });
     }
 
-    /// Tangents [b, out] from tangents [b, in], given the primal input `x` and max `y` (batch 1).
-    pub fn tangent(&self, x: &[f32], y: &[f32], tx: &[f32], ty: &mut [f32], b: usize) {
-        let (c, row) = (self.c, self.ow * self.c);
-        for_rows(&mut ty[..b * self.out_len()], row, |r, out| {
-            let (e, oy) = (r / self.oh, r % self.oh);
-            let te = &tx[e * self.in_len()..(e + 1) * self.in_len()];
-            for (ox, o) in out.chunks_exact_mut(c).enumerate() {
+    /// Per output value and window position, [oh, ow, kh*kw, c]: the share of the input
+    /// tangent there that the output takes, 1/ties at the window's maxima and 0 elsewhere,
+    /// from the primal input `x` and max `y` (batch 1).
+    pub fn shares(&self, x: &[f32], y: &[f32], s: &mut Vec<f32>) {
+        let (c, kk) = (self.c, self.kh * self.kw);
+        let len = self.out_len() * kk;
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        for_rows(&mut s[..len], self.ow * kk * c, |oy, out| {
+            let mut count = vec![0u32; c];
+            for (ox, o) in out.chunks_exact_mut(kk * c).enumerate() {
                 let ym = &y[(oy * self.ow + ox) * c..(oy * self.ow + ox + 1) * c];
-                for (ch, o) in o.iter_mut().enumerate() {
-                    let (mut sum, mut count) = (0.0f32, 0u32);
-                    for ky in 0..self.kh {
-                        for kx in 0..self.kw {
-                            let at = ((oy * self.kh + ky) * self.iw + ox * self.kw + kx) * c + ch;
-                            if x[at] == ym[ch] {
-                                sum += te[at];
-                                count += 1;
-                            }
+                count.fill(0);
+                for ky in 0..self.kh {
+                    for kx in 0..self.kw {
+                        let at = ((oy * self.kh + ky) * self.iw + ox * self.kw + kx) * c;
+                        let sk = &mut o[(ky * self.kw + kx) * c..(ky * self.kw + kx + 1) * c];
+                        for (ch, v) in sk.iter_mut().enumerate() {
+                            let hit = x[at + ch] == ym[ch];
+                            *v = if hit { 1.0 } else { 0.0 };
+                            count[ch] += hit as u32;
                         }
                     }
-                    *o = if count > 0 { sum / count as f32 } else { 0.0 };
+                }
+                for sk in o.chunks_exact_mut(c) {
+                    for (v, &n) in sk.iter_mut().zip(&count) {
+                        if n > 1 {
+                            *v /= n as f32;
+                        }
+                    }
                 }
             }
         });
+    }
+
+    /// Tangents [b, out] from tangents [b, in] and the [`Pool::shares`] of the primal.
+    pub fn tangent(&self, shares: &[f32], tx: &[f32], ty: &mut [f32], b: usize) {
+        let row = self.ow * self.c;
+        for_rows(&mut ty[..b * self.out_len()], row, |r, out| {
+            let (e, oy) = (r / self.oh, r % self.oh);
+            let te = &tx[e * self.in_len()..(e + 1) * self.in_len()];
+            pool_tangent_row(self, shares, te, out, oy);
+        });
+    }
+}
+
+simd! {
+    fn pool_tangent_row(pool: &Pool, shares: &[f32], te: &[f32], out: &mut [f32], oy: usize) {
+        let (c, kk) = (pool.c, pool.kh * pool.kw);
+        for (ox, o) in out.chunks_exact_mut(c).enumerate() {
+            o.fill(0.0);
+            let sh = &shares[(oy * pool.ow + ox) * kk * c..(oy * pool.ow + ox + 1) * kk * c];
+            for ky in 0..pool.kh {
+                for kx in 0..pool.kw {
+                    let at = ((oy * pool.kh + ky) * pool.iw + ox * pool.kw + kx) * c;
+                    let sk = &sh[(ky * pool.kw + kx) * c..(ky * pool.kw + kx + 1) * c];
+                    for ((o, &s), &t) in o.iter_mut().zip(sk).zip(&te[at..at + c]) {
+                        *o += s * t;
+                    }
+                }
+            }
+        }
     }
 }
 

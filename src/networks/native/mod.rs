@@ -6,6 +6,8 @@
 //! Graphs outside its op set are refused with [`NativeError::Unsupported`]; `Network` then uses
 //! tract. The choice: `FACESOLVE_ENGINE=native|tract` (default native), see [`EngineKind`].
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 mod exec;
 mod kernels;
 mod plan;
@@ -68,12 +70,24 @@ pub enum NativeError {
     Unsupported { model: String, detail: String },
 }
 
+/// One op's median time in [`NativeNetwork::profile`].
+#[derive(Clone, Debug)]
+pub struct OpTime {
+    /// `conv1x1`, `depthwise`, `conv`, `add`, `maxpool`, `pad`, ...
+    pub kind: &'static str,
+    /// The kind with its shapes.
+    pub op: String,
+    pub seconds: f64,
+}
+
 /// A loaded plan with its reusable workspaces.
 pub struct NativeNetwork {
     name: String,
     plan: plan::Plan,
     /// Free workspaces; a call takes one (or makes one) and gives it back.
     pool: Mutex<Vec<exec::Workspace>>,
+    /// Whether calls may use the AVX-512 kernels (they do where the CPU has them).
+    fast_kernels: bool,
 }
 
 impl std::fmt::Debug for NativeNetwork {
@@ -121,7 +135,15 @@ impl NativeNetwork {
             name,
             plan,
             pool: Mutex::new(Vec::new()),
+            fast_kernels: true,
         })
+    }
+
+    /// The same network on the portable kernels only (the AVX-512 ones off), for comparisons.
+    pub fn with_portable_kernels(mut self) -> Self {
+        self.fast_kernels = false;
+        self.pool.get_mut().expect("workspace pool").clear();
+        self
     }
 
     /// The plan's ops by kind, e.g. `conv1x1 22, depthwise 20, ...` (for logs and tests).
@@ -140,6 +162,53 @@ impl NativeNetwork {
             .join(", ")
     }
 
+    /// Per op of the plan, in order: its description and the median seconds it took over
+    /// `reps` calls of the forward pass (`tangents` None) or of the JVP with those tangents.
+    pub fn profile(
+        &self,
+        x: &Tensor,
+        tangents: Option<&Tensor>,
+        reps: usize,
+    ) -> Result<Vec<OpTime>, EngineError> {
+        self.check_input(x)?;
+        if let Some(t) = tangents {
+            // Validates the tangents' shape and warms the workspace up.
+            self.jvp(x, t)?;
+        } else {
+            self.forward(x)?;
+        }
+        let n = self.plan.ops.len();
+        let mut times = vec![Vec::with_capacity(reps); n];
+        for _ in 0..reps.max(1) {
+            let record = |i: usize, s: f64| times[i].push(s);
+            match tangents {
+                None => {
+                    self.with_workspace(|ws| exec::forward_timed(&self.plan, ws, &x.data, record));
+                }
+                Some(t) => {
+                    let p = t.shape[0];
+                    self.with_workspace(|ws| {
+                        exec::jvp_timed(&self.plan, ws, &x.data, &t.data, p, record)
+                    });
+                }
+            }
+        }
+        Ok(self
+            .plan
+            .ops
+            .iter()
+            .zip(times)
+            .map(|(op, mut t)| {
+                t.sort_by(f64::total_cmp);
+                OpTime {
+                    kind: op.kind(),
+                    op: op.describe(),
+                    seconds: t[t.len() / 2],
+                }
+            })
+            .collect())
+    }
+
     pub fn output_names(&self) -> Vec<String> {
         self.plan.outputs.iter().map(|o| o.name.clone()).collect()
     }
@@ -153,7 +222,7 @@ impl NativeNetwork {
             .lock()
             .expect("workspace pool")
             .pop()
-            .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len()));
+            .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len(), self.fast_kernels));
         let r = thread_pool().install(|| f(&mut ws));
         self.pool.lock().expect("workspace pool").push(ws);
         r

@@ -222,6 +222,46 @@ impl Op {
             }
         }
     }
+    /// The kind and shapes, e.g. `depthwise 96x96x16 -> 48x48x16 k3x3 s2`, for profiles.
+    pub fn describe(&self) -> String {
+        match self {
+            Op::Conv(c) => format!(
+                "{} {}x{}x{} -> {}x{}x{} k{}x{} s{}{}{}",
+                self.kind(),
+                c.ih,
+                c.iw,
+                c.ic,
+                c.oh,
+                c.ow,
+                c.oc,
+                c.kh,
+                c.kw,
+                c.sh,
+                if c.res.is_some() { " +res" } else { "" },
+                if c.act.is_some() { " +act" } else { "" }
+            ),
+            Op::Add { n, act, .. } => {
+                format!("add {n}{}", if act.is_some() { " +act" } else { "" })
+            }
+            Op::Act { n, .. } => format!("act {n}"),
+            Op::MaxPool {
+                ih, iw, c, oh, ow, ..
+            } => format!("maxpool {ih}x{iw}x{c} -> {oh}x{ow}x{c}"),
+            Op::Pad {
+                ih,
+                iw,
+                ic,
+                oh,
+                ow,
+                oc,
+                ..
+            } => format!("pad {ih}x{iw}x{ic} -> {oh}x{ow}x{oc}"),
+            Op::Concat { xs, outer, .. } => format!("concat {} inputs x {outer}", xs.len()),
+            Op::ToChannelsLast { h, w, c, .. } | Op::ToRowMajor { h, w, c, .. } => {
+                format!("{} {h}x{w}x{c}", self.kind())
+            }
+        }
+    }
     pub fn kind(&self) -> &'static str {
         match self {
             Op::Conv(c) => match c.kind {

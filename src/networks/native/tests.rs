@@ -348,6 +348,48 @@ fn jvp_matches_f64_central_differences() {
     assert_eq!(j.tangents[2].shape, vec![p, 36, 4]);
 }
 
+/// The AVX-512 kernels (where the CPU has them) against the portable ones, forward and JVP,
+/// with max-pool ties (a quantised input) and a tangent count that leaves a partial group.
+#[test]
+fn fast_and_portable_kernels_agree() {
+    let dir = tmpdir("kernels");
+    let path = block_graph(dir.path());
+    let fast = NativeNetwork::load(&path).unwrap();
+    let portable = NativeNetwork::load(&path).unwrap().with_portable_kernels();
+    let p = 7;
+    let t = Tensor::new(vec![p, 12, 10, 3], values(p * N, 21, 1.0)).unwrap();
+    for (tag, x) in [
+        ("smooth", values(N, 20, 1.0)),
+        (
+            "ties",
+            values(N, 22, 1.0)
+                .iter()
+                .map(|v| (v * 2.0).round() / 2.0)
+                .collect(),
+        ),
+    ] {
+        let x = Tensor::new(SHAPE.to_vec(), x).unwrap();
+        let (a, b) = (fast.forward(&x).unwrap(), portable.forward(&x).unwrap());
+        for (g, w) in a.iter().zip(&b) {
+            let w: Vec<f64> = w.data.iter().map(|&v| v as f64).collect();
+            let e = rel_err(&g.data, &w);
+            assert!(e < 1e-5, "{tag}: forward, relative error {e:.3e}");
+        }
+        let (a, b) = (fast.jvp(&x, &t).unwrap(), portable.jvp(&x, &t).unwrap());
+        assert_eq!(
+            a.outputs,
+            fast.forward(&x).unwrap(),
+            "{tag}: the JVP's primal"
+        );
+        for (g, w) in a.tangents.iter().zip(&b.tangents) {
+            assert_eq!(g.shape, w.shape);
+            let w: Vec<f64> = w.data.iter().map(|&v| v as f64).collect();
+            let e = rel_err(&g.data, &w);
+            assert!(e < 1e-5, "{tag}: tangents, relative error {e:.3e}");
+        }
+    }
+}
+
 #[test]
 fn unsupported_ops_are_named() {
     let dir = tmpdir("unsup");
