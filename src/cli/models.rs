@@ -147,17 +147,21 @@ fn profile(store: &ModelStore, reps: usize, tangents: Option<usize>) -> anyhow::
         }
     }
     let ops = net.profile(&x, t.as_ref(), reps)?;
-    let whole = median_ms(reps, || {
+    let mut calls = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        let start = Instant::now();
         match &t {
             None => drop(net.forward(&x)?),
             Some(t) => drop(net.jvp(&x, t)?),
         }
-        Ok(())
-    })?;
+        calls.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    calls.sort_by(f64::total_cmp);
+    let (whole, fastest) = (calls[calls.len() / 2], calls[0]);
     let total: f64 = ops.iter().map(|o| o.seconds).sum();
     let what = tangents.map_or("forward".to_string(), |p| format!("JVP P={p}"));
     println!(
-        "FaceMesh native {what}: whole call {whole:.3} ms, sum of per-op medians {:.3} ms over {} ops ({} threads)",
+        "FaceMesh native {what}: whole call median {whole:.3} ms (fastest {fastest:.3}), sum of per-op medians {:.3} ms over {} ops ({} threads)",
         total * 1e3,
         ops.len(),
         facesolve::networks::engine::thread_count()

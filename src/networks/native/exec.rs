@@ -5,6 +5,18 @@
 use super::kernels::{self, Pool};
 use super::plan::{Op, Plan};
 
+/// A JVP output's tangents, written by the lanes at disjoint entries.
+struct OutPtr(*mut f32);
+// SAFETY: each lane writes only the entries it took (see `jvp_timed`).
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+impl OutPtr {
+    fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
+
 /// One thread's tangent buffers (per plan slot) and patch scratch.
 #[derive(Default)]
 struct Lane {
@@ -315,12 +327,11 @@ pub(crate) fn jvp_timed(
         .iter()
         .map(|o| ws.prim[o.slot][..o.shape.iter().product::<usize>()].to_vec())
         .collect();
-    // The tangents: each thread takes a contiguous share of the entries through the whole
-    // network with every op on that thread (no fork/join per op, and each core's cache keeps
-    // its own entry's activations).
+    // The tangents: each thread takes groups of entries through the whole network with every
+    // op on that thread (no fork/join per op, and each core's cache keeps its own entry's
+    // activations). Groups are handed out as threads come free, so a core another process
+    // holds up does less of the work.
     let lanes = kernels::threads().clamp(1, p);
-    let per = p.div_ceil(lanes);
-    let lanes = p.div_ceil(per);
     if ws.lanes.len() < lanes {
         ws.lanes.resize_with(lanes, Lane::default);
     }
@@ -329,25 +340,26 @@ pub(crate) fn jvp_timed(
         .iter()
         .map(|o| vec![0.0; p * o.shape.iter().product::<usize>()])
         .collect();
-    let mut lane_outs: Vec<Vec<&mut [f32]>> = (0..lanes).map(|_| Vec::new()).collect();
-    for (o, out) in plan.outputs.iter().zip(&mut tans) {
-        let len = o.shape.iter().product::<usize>();
-        for (l, chunk) in out.chunks_mut(per * len).enumerate() {
-            lane_outs[l].push(chunk);
-        }
-    }
-    let group = tangent_group(per);
+    let out_ptrs: Vec<(OutPtr, usize)> = plan
+        .outputs
+        .iter()
+        .zip(&mut tans)
+        .map(|(o, v)| (OutPtr(v.as_mut_ptr()), o.shape.iter().product::<usize>()))
+        .collect();
+    let group = tangent_group(p.div_ceil(lanes));
+    let next = std::sync::atomic::AtomicUsize::new(0);
     let (gates, fast) = (&ws.gates[..], ws.fast);
-    let run_lane = |l: usize, lane: &mut Lane, outs: Vec<&mut [f32]>| {
+    let run_lane = |lane: &mut Lane| {
         let mut secs = vec![0.0f64; plan.ops.len()];
-        let (first, count) = (l * per, per.min(p - l * per));
         if lane.tan.len() < plan.slot_len.len() {
             lane.tan.resize(plan.slot_len.len(), Vec::new());
         }
-        let mut outs = outs;
-        for g0 in (0..count).step_by(group) {
-            let g = group.min(count - g0);
-            let e = first + g0;
+        loop {
+            let e = next.fetch_add(group, std::sync::atomic::Ordering::Relaxed);
+            if e >= p {
+                break;
+            }
+            let g = group.min(p - e);
             let mut tin = take(&mut lane.tan, plan.input_slot, g * n);
             tin[..g * n].copy_from_slice(&t[e * n..(e + g) * n]);
             lane.tan[plan.input_slot] = tin;
@@ -356,23 +368,24 @@ pub(crate) fn jvp_timed(
                 tangents(op, lane, &gates[i], g, fast);
                 secs[i] += start.elapsed().as_secs_f64();
             }
-            for (o, out) in plan.outputs.iter().zip(outs.iter_mut()) {
-                let len = o.shape.iter().product::<usize>();
-                out[g0 * len..(g0 + g) * len].copy_from_slice(&lane.tan[o.slot][..g * len]);
+            for (o, (ptr, len)) in plan.outputs.iter().zip(&out_ptrs) {
+                let src = &lane.tan[o.slot][..g * len];
+                // SAFETY: entries e..e+g of this output are this group's alone, and the
+                // output holds p entries of `len` values.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(src.as_ptr(), ptr.get().add(e * len), g * len)
+                };
             }
         }
         secs
     };
     let lane_secs: Vec<Vec<f64>> = if lanes == 1 {
-        let outs = lane_outs.pop().expect("one lane");
-        vec![run_lane(0, &mut ws.lanes[0], outs)]
+        vec![run_lane(&mut ws.lanes[0])]
     } else {
         use rayon::prelude::*;
         ws.lanes[..lanes]
             .par_iter_mut()
-            .zip(lane_outs)
-            .enumerate()
-            .map(|(l, (lane, outs))| kernels::serial(|| run_lane(l, lane, outs)))
+            .map(|lane| kernels::serial(|| run_lane(lane)))
             .collect()
     };
     // Per op: thread time averaged over the lanes (they run side by side).
