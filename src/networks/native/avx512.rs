@@ -259,23 +259,33 @@ unsafe fn tile<const MR: usize, const NV: usize>(
     }
     let mut acc = [[_mm512_setzero_ps(); NV]; MR];
     let wp = w.as_ptr();
+    // When every pixel's kernel row lies inside the input row, a row's kw taps are kw*ic
+    // contiguous inputs against kw*ic contiguous weight rows: one run instead of kw.
+    let ix_first = (ox * g.sw) as isize - g.pl as isize;
+    let ix_last = ((ox + MR - 1) * g.sw + g.kw - 1) as isize - g.pl as isize;
+    let (runs, run_len) = if ix_first >= 0 && ix_last < g.iw as isize {
+        (1, g.kw * g.ic)
+    } else {
+        (g.kw, g.ic)
+    };
     for ky in 0..g.kh {
         let iy = (oy * g.sh + ky) as isize - g.pt as isize;
         if iy < 0 || iy >= g.ih as isize {
             continue;
         }
-        for kx in 0..g.kw {
+        for kx in 0..runs {
             let mut src = [ZEROS.as_ptr(); MR];
             for (p, s) in src.iter_mut().enumerate() {
                 let ix = ((ox + p) * g.sw + kx) as isize - g.pl as isize;
                 if ix >= 0 && ix < g.iw as isize {
-                    // SAFETY: (iy, ix) lies in the entry's input.
+                    // SAFETY: (iy, ix) lies in the entry's input (and, for a merged run, so
+                    // do the kw - 1 pixels after it).
                     *s = unsafe { xe.add((iy as usize * g.iw + ix as usize) * g.ic) };
                 }
             }
             // SAFETY: tap rows of the weights, in bounds by `conv`'s assert.
             let wt = unsafe { wp.add((ky * g.kw + kx) * g.ic * g.oc + oc0) };
-            for ci in 0..g.ic {
+            for ci in 0..run_len {
                 let mut wv = [_mm512_setzero_ps(); NV];
                 for v in 0..NV {
                     wv[v] = unsafe { _mm512_maskz_loadu_ps(mask[v], wt.add(ci * g.oc + 16 * v)) };
@@ -405,15 +415,24 @@ unsafe fn dw_row<const KH: usize, const KW: usize>(
         // Blocks of B pixels whose taps all lie inside the row run without checks and with B
         // independent accumulators (one chain of KH*KW dependent FMAs would be latency-bound).
         const B: usize = 8;
+        // Pixels lo..hi have all their taps inside the row.
+        let lo = g.pl.div_ceil(g.sw).min(g.ow);
+        let hi = if g.iw + g.pl >= KW {
+            ((g.iw + g.pl - KW) / g.sw + 1).clamp(lo, g.ow)
+        } else {
+            lo
+        };
         let mut ox = 0;
         while ox < g.ow {
             let ix0 = (ox * g.sw) as isize - g.pl as isize;
-            let last = ((ox + B - 1) * g.sw + KW - 1) as isize - g.pl as isize;
-            if ox + B <= g.ow && ix0 >= 0 && last < g.iw as isize {
+            if ox >= lo && ox < hi && hi - lo >= B {
+                // The last block steps back to end at hi (recomputing a few pixels).
+                let start = ox.min(hi - B);
+                let ix0 = (start * g.sw) as isize - g.pl as isize;
                 let mut acc = [b0; B];
                 for ky in 0..KH {
                     let Some(row) = xr[ky] else { continue };
-                    // SAFETY: every tap of the block is inside the row (checked above).
+                    // SAFETY: every tap of the block is inside the row (lo..hi).
                     let at = unsafe { row.add(ix0 as usize * c) };
                     for kx in 0..KW {
                         let wk = wv[ky][kx];
@@ -425,9 +444,9 @@ unsafe fn dw_row<const KH: usize, const KW: usize>(
                     }
                 }
                 for (p, a) in acc.iter().enumerate() {
-                    unsafe { _mm512_mask_storeu_ps(yr.add((ox + p) * c + c0), m, *a) };
+                    unsafe { _mm512_mask_storeu_ps(yr.add((start + p) * c + c0), m, *a) };
                 }
-                ox += B;
+                ox = start + B;
                 continue;
             }
             let mut acc = b0;
