@@ -413,22 +413,11 @@ impl Pool {
     }
 
     pub fn forward(&self, x: &[f32], y: &mut [f32], b: usize) {
-        let (c, row) = (self.c, self.ow * self.c);
+        let row = self.ow * self.c;
         for_rows(&mut y[..b * self.out_len()], row, |r, out| {
             let (e, oy) = (r / self.oh, r % self.oh);
             let xe = &x[e * self.in_len()..(e + 1) * self.in_len()];
-            out.fill(f32::NEG_INFINITY);
-            for ky in 0..self.kh {
-                let iy = oy * self.kh + ky;
-                for (ox, o) in out.chunks_exact_mut(c).enumerate() {
-                    for kx in 0..self.kw {
-                        let at = (iy * self.iw + ox * self.kw + kx) * c;
-                        for (o, &v) in o.iter_mut().zip(&xe[at..at + c]) {
-                            *o = o.max(v);
-                        }
-                    }
-                }
-            }
+            pool_row(self, xe, out, oy);
         });
     }
 
@@ -476,6 +465,24 @@ impl Pool {
             let te = &tx[e * self.in_len()..(e + 1) * self.in_len()];
             pool_tangent_row(self, shares, te, out, oy);
         });
+    }
+}
+
+simd! {
+    fn pool_row(pool: &Pool, xe: &[f32], out: &mut [f32], oy: usize) {
+        let c = pool.c;
+        out.fill(f32::NEG_INFINITY);
+        for ky in 0..pool.kh {
+            let iy = oy * pool.kh + ky;
+            for (ox, o) in out.chunks_exact_mut(c).enumerate() {
+                for kx in 0..pool.kw {
+                    let at = (iy * pool.iw + ox * pool.kw + kx) * c;
+                    for (o, &v) in o.iter_mut().zip(&xe[at..at + c]) {
+                        *o = o.max(v);
+                    }
+                }
+            }
+        }
     }
 }
 
