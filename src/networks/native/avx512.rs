@@ -268,7 +268,36 @@ unsafe fn tile<const MR: usize, const NV: usize>(
     } else {
         (g.kw, g.ic)
     };
+    if runs == 1 {
+        // Interior: pixel p's inputs start at base + p * stride, one base register for all.
+        let stride = g.sw * g.ic;
+        for ky in 0..g.kh {
+            let iy = (oy * g.sh + ky) as isize - g.pt as isize;
+            if iy < 0 || iy >= g.ih as isize {
+                continue;
+            }
+            // SAFETY: the tile's pixels' kernel rows lie inside input row iy (checked above).
+            let base = unsafe { xe.add((iy as usize * g.iw + ix_first as usize) * g.ic) };
+            let wt = unsafe { wp.add(ky * g.kw * g.ic * g.oc + oc0) };
+            for ci in 0..run_len {
+                let mut wv = [_mm512_setzero_ps(); NV];
+                for v in 0..NV {
+                    wv[v] = unsafe { _mm512_maskz_loadu_ps(mask[v], wt.add(ci * g.oc + 16 * v)) };
+                }
+                let xc = unsafe { base.add(ci) };
+                for (p, ap) in acc.iter_mut().enumerate() {
+                    let xb = _mm512_set1_ps(unsafe { *xc.add(p * stride) });
+                    for v in 0..NV {
+                        ap[v] = _mm512_fmadd_ps(xb, wv[v], ap[v]);
+                    }
+                }
+            }
+        }
+    }
     for ky in 0..g.kh {
+        if runs == 1 {
+            break;
+        }
         let iy = (oy * g.sh + ky) as isize - g.pt as isize;
         if iy < 0 || iy >= g.ih as isize {
             continue;

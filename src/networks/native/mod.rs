@@ -223,7 +223,11 @@ impl NativeNetwork {
             .expect("workspace pool")
             .pop()
             .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len(), self.fast_kernels));
-        let r = thread_pool().install(|| f(&mut ws));
+        let pool = thread_pool();
+        // Wake every worker at once: idle (virtual) cores take tens of microseconds to come
+        // back, and the first op would otherwise wait for the second worker after the first.
+        pool.spawn_broadcast(|_| {});
+        let r = pool.install(|| f(&mut ws));
         self.pool.lock().expect("workspace pool").push(ws);
         r
     }
