@@ -214,7 +214,9 @@ int main(int argc, char** argv) {
   }
   ceres::Solver::Summary summary;
   ceres::Solve(options, &problem, &summary);
-  std::cerr << summary.BriefReport() << "\n";
+  // CERES_HARNESS_FULL_REPORT=1 prints Ceres's per-stage timings, for profiling comparisons.
+  if (std::getenv("CERES_HARNESS_FULL_REPORT")) std::cerr << summary.FullReport() << "\n";
+  else std::cerr << summary.BriefReport() << "\n";
   std::printf(
       "{\"iterations\": %d, \"initial_cost\": %.17e, \"final_cost\": %.17e, \"seconds\": %.9f, \"termination\": \"%s\"}\n",
       summary.num_successful_steps + summary.num_unsuccessful_steps, summary.initial_cost, summary.final_cost,

@@ -192,6 +192,7 @@ pub fn time_solves(
     for _ in 0..runs.max(1) {
         let mut p = build();
         let s = p.solve(options)?;
+        tracing::debug!("solver summary:\n{}", s.full_report());
         seconds.push(s.total_time.as_secs_f64());
         last = Some(s);
     }

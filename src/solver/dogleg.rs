@@ -175,13 +175,11 @@ pub(crate) fn solve(
     // Raw residuals at x and at the candidate, for precise cost differences.
     let mut raw = vec![0.0; layout.num_residuals()];
     let mut cand = vec![0.0; layout.num_residuals()];
+    // One evaluation gives the raw residuals and the corrected residuals and Jacobian.
     let t = Instant::now();
-    if layout.evaluate(problem, &x, &mut raw, None).is_none() {
-        return Err(SolverError::EvaluationFailedAtStart);
-    }
-    lin.timers.residual += t.elapsed();
-    let t = Instant::now();
-    let Some(mut cost) = layout.evaluate(problem, &x, &mut residuals, Some(&mut jac)) else {
+    let Some(mut cost) =
+        layout.evaluate_keeping_raw(problem, &x, &mut residuals, Some(&mut jac), Some(&mut raw))
+    else {
         return Err(SolverError::EvaluationFailedAtStart);
     };
     lin.timers.jacobian += t.elapsed();
@@ -273,8 +271,7 @@ pub(crate) fn solve(
         let step_norm = norm(&delta);
         // The model decrease of the step actually taken, in the scaled variables.
         let ds: Vec<f64> = delta.iter().zip(&model.scale).map(|(d, s)| d / s).collect();
-        let hds = layout.hess_mul(&model.hess, &ds);
-        let model_decrease = -(dot(&model.gs, &ds) + 0.5 * dot(&ds, &hds));
+        let model_decrease = -(dot(&model.gs, &ds) + 0.5 * layout.hess_form(&model.hess, &ds, &ds));
 
         let x_norm = norm(&free_values(&layout, &x));
         if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance) {
@@ -304,13 +301,15 @@ pub(crate) fn solve(
 
         let candidate = layout.plus(&x, &delta);
         let t = Instant::now();
-        let decrease = if model_decrease > 0.0 {
+        let evaluated = if model_decrease > 0.0 {
             layout
                 .evaluate(problem, &candidate, &mut cand, None)
-                .map(|_| -layout.cost_change(problem, &raw, &cand))
+                .map(|c| (c, -layout.cost_change(problem, &raw, &cand)))
         } else {
             None
         };
+        let candidate_cost = evaluated.map(|e| e.0);
+        let decrease = evaluated.map(|e| e.1);
         lin.timers.residual += t.elapsed();
 
         let mut accepted = false;
@@ -327,6 +326,35 @@ pub(crate) fn solve(
             let old_cost = cost;
             x = candidate;
             std::mem::swap(&mut raw, &mut cand);
+            summary.num_successful_steps += 1;
+            // As Ceres does, the function tolerance is checked before linearising at the new
+            // point: a converged solve needs no last Jacobian and linear solve.
+            if cost_change.abs() <= options.function_tolerance * old_cost {
+                cost = candidate_cost.expect("an accepted step was evaluated");
+                summary.iterations.push(record(
+                    iteration,
+                    cost,
+                    cost_change,
+                    f64::NAN,
+                    f64::NAN,
+                    step_norm,
+                    ratio,
+                    radius,
+                    true,
+                    it_start,
+                    start,
+                ));
+                log_iteration(options, summary.iterations.last().unwrap());
+                outcome = Some((
+                    TerminationType::Convergence,
+                    format!(
+                        "function tolerance reached: |cost change| / cost = {:.3e} <= {:.3e}",
+                        cost_change.abs() / old_cost,
+                        options.function_tolerance
+                    ),
+                ));
+                break;
+            }
             let t = Instant::now();
             match layout.evaluate(problem, &x, &mut residuals, Some(&mut jac)) {
                 Some(c) => cost = c,
@@ -341,7 +369,6 @@ pub(crate) fn solve(
             }
             radius = radius.min(options.max_trust_region_radius);
             lin.relax_regularization();
-            summary.num_successful_steps += 1;
             // The model's Hessian buffer is reused for the new linearisation.
             hess = std::mem::take(&mut model.hess);
             model = match lin.linearize(&x, &residuals, &jac, &mut hess) {
@@ -366,17 +393,6 @@ pub(crate) fn solve(
                 start,
             ));
             log_iteration(options, summary.iterations.last().unwrap());
-            if cost_change.abs() <= options.function_tolerance * old_cost {
-                outcome = Some((
-                    TerminationType::Convergence,
-                    format!(
-                        "function tolerance reached: |cost change| / cost = {:.3e} <= {:.3e}",
-                        cost_change.abs() / old_cost,
-                        options.function_tolerance
-                    ),
-                ));
-                break;
-            }
             if gmax <= options.gradient_tolerance {
                 outcome = Some((
                     TerminationType::Convergence,
@@ -607,8 +623,7 @@ impl Linearizer<'_> {
         }
         let g_tilde: Vec<f64> = gs.iter().zip(&diag).map(|(g, d)| g / d).collect();
         let v: Vec<f64> = g_tilde.iter().zip(&diag).map(|(g, d)| g / d).collect();
-        let hv = layout.hess_mul(hess, &v);
-        let curvature = dot(&v, &hv);
+        let curvature = layout.hess_form(hess, &v, &v);
         let gg = dot(&g_tilde, &g_tilde);
         let alpha = if curvature > 0.0 { gg / curvature } else { 0.0 };
         timers.normal += t.elapsed();
@@ -707,22 +722,18 @@ fn subspace_model(layout: &Layout, m: &Model) -> Subspace {
         w.iter().map(|v| v / wn).collect()
     };
     // B = Uᵀ D⁻¹ Ĥ D⁻¹ U.
-    let hu = |u: &[f64]| {
-        let v: Vec<f64> = u.iter().zip(&m.diag).map(|(u, d)| u / d).collect();
-        let hv = layout.hess_mul(&m.hess, &v);
-        hv.iter()
-            .zip(&m.diag)
-            .map(|(h, d)| h / d)
-            .collect::<Vec<f64>>()
-    };
-    let h1 = hu(&u1);
+    let unscale = |u: &[f64]| -> Vec<f64> { u.iter().zip(&m.diag).map(|(u, d)| u / d).collect() };
+    let v1 = unscale(&u1);
+    let b11 = layout.hess_form(&m.hess, &v1, &v1);
     let (b12, b22) = if one_dimensional {
         (0.0, 0.0)
     } else {
-        let h2 = hu(&u2);
-        (dot(&u1, &h2), dot(&u2, &h2))
+        let v2 = unscale(&u2);
+        (
+            layout.hess_form(&m.hess, &v1, &v2),
+            layout.hess_form(&m.hess, &v2, &v2),
+        )
     };
-    let b11 = dot(&u1, &h1);
     Subspace {
         g: [dot(&u1, &m.g_tilde), dot(&u2, &m.g_tilde)],
         b: [[b11, b12], [b12, b22]],

@@ -388,8 +388,9 @@ struct ReducedBlock {
     offset: usize,
     /// The H block between the two kept blocks, if a residual couples them.
     h: Option<usize>,
-    /// Slot pairs (slot of i, slot of j) through a common eliminated block.
-    pairs: Vec<(usize, usize)>,
+    /// Its slot pairs (slot of i, slot of j) through a common eliminated block, a range of
+    /// [`SchurState::pairs`].
+    pairs: std::ops::Range<usize>,
 }
 
 enum ReducedSolver {
@@ -416,7 +417,7 @@ pub(crate) struct SchurState {
     slot_h: Vec<usize>,
     /// True when the stored block is H_ea (e before a) rather than H_ae.
     slot_transposed: Vec<bool>,
-    /// Offset of the slot's n_a × n_e matrices G = H_ae and W = H_ae H_ee⁻¹.
+    /// Offset of the slot's matrices Gᵀ = H_ea (n_e × n_a) and W = H_ae H_ee⁻¹ (n_a × n_e).
     slot_off: Vec<usize>,
     /// The slot's eliminated block (index into `elim`) and its size n_e.
     slot_elim: Vec<usize>,
@@ -428,6 +429,7 @@ pub(crate) struct SchurState {
     keep_offset: Vec<usize>,
     keep_slots: Vec<Vec<usize>>,
     rblocks: Vec<ReducedBlock>,
+    pairs: Vec<(usize, usize)>,
     rblock_len: Vec<usize>,
     backend: ReducedSolver,
     // Workspaces.
@@ -521,40 +523,45 @@ impl SchurState {
             fac_off.push(fac_off.last().unwrap() + ne * ne);
         }
         // The reduced pattern: kept-kept H blocks, plus every pair joined through an
-        // eliminated block.
-        let mut index: std::collections::HashMap<(usize, usize), usize> =
-            std::collections::HashMap::new();
-        let mut rblocks: Vec<ReducedBlock> = Vec::new();
-        let mut entry = |rblocks: &mut Vec<ReducedBlock>, key: (usize, usize)| -> usize {
-            *index.entry(key).or_insert_with(|| {
-                rblocks.push(ReducedBlock {
-                    row: key.0,
-                    col: key.1,
-                    offset: 0,
-                    h: None,
-                    pairs: Vec::new(),
-                });
-                rblocks.len() - 1
-            })
-        };
-        for a in 0..keep.len() {
-            entry(&mut rblocks, (a, a));
-        }
+        // eliminated block. Entries (row, column, s1, s2): s1 = MAX marks the H block s2 (or,
+        // with s2 = MAX too, a diagonal placeholder). A stable sort groups them per block and
+        // keeps the pairs in elimination order.
+        const NONE: usize = usize::MAX;
+        let mut entries: Vec<(usize, usize, usize, usize)> =
+            (0..keep.len()).map(|a| (a, a, NONE, NONE)).collect();
         for &(key, k) in &kept_pairs {
-            let r = entry(&mut rblocks, key);
-            rblocks[r].h = Some(k);
+            entries.push((key.0, key.1, NONE, k));
         }
         for range in &elim_slots {
             for s1 in range.clone() {
                 for s2 in range.clone() {
                     if slot_keep[s1] <= slot_keep[s2] {
-                        let r = entry(&mut rblocks, (slot_keep[s1], slot_keep[s2]));
-                        rblocks[r].pairs.push((s1, s2));
+                        entries.push((slot_keep[s1], slot_keep[s2], s1, s2));
                     }
                 }
             }
         }
-        rblocks.sort_by_key(|r| (r.row, r.col));
+        entries.sort_by_key(|e| (e.0, e.1));
+        let mut rblocks: Vec<ReducedBlock> = Vec::new();
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        for (row, col, s1, s2) in entries {
+            if rblocks.last().is_none_or(|r| (r.row, r.col) != (row, col)) {
+                rblocks.push(ReducedBlock {
+                    row,
+                    col,
+                    offset: 0,
+                    h: None,
+                    pairs: pairs.len()..pairs.len(),
+                });
+            }
+            let r = rblocks.last_mut().unwrap();
+            if s1 != NONE {
+                pairs.push((s1, s2));
+                r.pairs.end = pairs.len();
+            } else if s2 != NONE {
+                r.h = Some(s2);
+            }
+        }
         let mut s_len = 0;
         let mut rblock_len = Vec::with_capacity(rblocks.len());
         for r in &mut rblocks {
@@ -596,6 +603,7 @@ impl SchurState {
             keep_offset,
             keep_slots,
             rblocks,
+            pairs,
             rblock_len,
             backend,
         })
@@ -647,21 +655,24 @@ impl SchurState {
                 for s in range {
                     let na = keep_size(slot_keep[s]);
                     let o = slot_off[s] - base;
-                    let gm = &mut g[o..o + na * ne];
+                    let gt = &mut g[o..o + na * ne];
                     let blk = layout.hess_block(hess, slot_h[s]);
                     if slot_tr[s] {
-                        // Stored as H_ea, ne × na.
+                        // Stored as H_ea, ne × na, the layout kept here.
+                        gt.copy_from_slice(blk);
+                    } else {
                         for r in 0..na {
                             for k in 0..ne {
-                                gm[r * ne + k] = blk[k * na + r];
+                                gt[k * na + r] = blk[r * ne + k];
                             }
                         }
-                    } else {
-                        gm.copy_from_slice(blk);
                     }
+                    // Row r of W is A⁻¹ times column r of Gᵀ (A is symmetric).
                     let wm = &mut w[o..o + na * ne];
-                    wm.copy_from_slice(gm);
-                    for row in wm.chunks_exact_mut(ne) {
+                    for (r, row) in wm.chunks_exact_mut(ne).enumerate() {
+                        for (k, v) in row.iter_mut().enumerate() {
+                            *v = gt[k * na + r];
+                        }
                         small_cholesky_solve(fac, ne, row);
                     }
                 }
@@ -672,7 +683,7 @@ impl SchurState {
         }
         // 2. S = H_KK − Σ_e W_ie G_jeᵀ, block by block; the reduced right-hand side
         //    r = b_K − Σ_e G_ie y_e, block row by block row.
-        let (g, w, y) = (&self.g, &self.w, &self.y);
+        let (g, w, y, pairs) = (&self.g, &self.w, &self.y, &self.pairs);
         let elim_off = &self.elim_off;
         let slot_elim = &self.slot_elim;
         split_lengths(&mut self.s, &self.rblock_len)
@@ -686,13 +697,16 @@ impl SchurState {
                 }
                 let ni = keep_size(r.row);
                 let nj = keep_size(r.col);
-                for &(s1, s2) in &r.pairs {
+                for &(s1, s2) in &pairs[r.pairs.clone()] {
                     let ne = slot_ne[s1];
                     let wi = &w[slot_off[s1]..slot_off[s1] + ni * ne];
-                    let gj = &g[slot_off[s2]..slot_off[s2] + nj * ne];
+                    let gtj = &g[slot_off[s2]..slot_off[s2] + nj * ne];
+                    // out −= W_i G_jᵀ, row by row: contiguous rows of G_jᵀ.
                     for (wrow, orow) in wi.chunks_exact(ne).zip(out.chunks_exact_mut(nj)) {
-                        for (o, grow) in orow.iter_mut().zip(gj.chunks_exact(ne)) {
-                            *o -= wrow.iter().zip(grow).map(|(p, q)| p * q).sum::<f64>();
+                        for (&wv, grow) in wrow.iter().zip(gtj.chunks_exact(nj)) {
+                            for (o, &gv) in orow.iter_mut().zip(grow) {
+                                *o -= wv * gv;
+                            }
                         }
                     }
                 }
@@ -715,9 +729,11 @@ impl SchurState {
                     let ne = slot_ne[s];
                     let ie = slot_elim[s];
                     let ye = &y[elim_off[ie]..elim_off[ie] + ne];
-                    let gm = &g[slot_off[s]..slot_off[s] + na * ne];
-                    for (rv, grow) in ra.iter_mut().zip(gm.chunks_exact(ne)) {
-                        *rv -= grow.iter().zip(ye).map(|(p, q)| p * q).sum::<f64>();
+                    let gt = &g[slot_off[s]..slot_off[s] + na * ne];
+                    for (&yv, grow) in ye.iter().zip(gt.chunks_exact(na)) {
+                        for (rv, &gv) in ra.iter_mut().zip(grow) {
+                            *rv -= gv * yv;
+                        }
                     }
                 }
             });

@@ -1,12 +1,24 @@
 //! Block-sparse storage: the Jacobian laid out per residual block, the upper block triangle of
 //! the normal matrix JᵀJ, their parallel evaluation and assembly, and products with JᵀJ.
 
-use std::collections::HashMap;
-
 use rayon::prelude::*;
 
 use super::loss::Corrector;
 use super::problem::Problem;
+
+/// Residual blocks with up to this many parameter blocks are evaluated without allocating.
+const INLINE_BLOCKS: usize = 8;
+
+/// `buf` split at consecutive `offsets` (first 0, last the length).
+fn split_at_offsets<'a>(mut buf: &'a mut [f64], offsets: &[usize]) -> Vec<&'a mut [f64]> {
+    let mut out = Vec::with_capacity(offsets.len().saturating_sub(1));
+    for w in offsets.windows(2) {
+        let (a, b) = std::mem::take(&mut buf).split_at_mut(w[1] - w[0]);
+        out.push(a);
+        buf = b;
+    }
+    out
+}
 
 /// (residual block, Jacobian offset of block i, Jacobian offset of block j).
 type Contribution = (usize, usize, usize);
@@ -39,9 +51,6 @@ pub(crate) struct Layout {
     pub jac_offset: Vec<usize>,
     pub hblocks: Vec<HBlock>,
     pub hess_len: usize,
-    /// Per variable block: the stored blocks in its block row of the full symmetric matrix:
-    /// (hblock, transposed) where transposed means the stored block is H_ji.
-    row_adj: Vec<Vec<(usize, bool)>>,
     /// Per variable block: the residual blocks touching it and the Jacobian offset.
     var_jac: Vec<Vec<(usize, usize)>>,
 }
@@ -91,44 +100,36 @@ impl Layout {
         }
 
         // The block pattern of JᵀJ: diagonal blocks always, plus every pair a residual couples.
-        let mut index: HashMap<(usize, usize), usize> = HashMap::new();
-        let mut pairs: Vec<((usize, usize), Vec<Contribution>)> = Vec::new();
-        for v in 0..nvar {
-            index.insert((v, v), pairs.len());
-            pairs.push(((v, v), Vec::new()));
-        }
+        // A stable sort by (row, column) groups the contributions and keeps them in residual
+        // order; diagonal placeholders (residual `usize::MAX`) come first in each diagonal.
+        let mut entries: Vec<(usize, usize, Contribution)> =
+            (0..nvar).map(|v| (v, v, (usize::MAX, 0, 0))).collect();
         for (ri, slots) in jac_slots.iter().enumerate() {
-            let free: Vec<(usize, usize)> = slots.iter().flatten().copied().collect();
-            for &(va, oa) in &free {
-                for &(vb, ob) in &free {
-                    if va > vb {
-                        continue;
+            for &(va, oa) in slots.iter().flatten() {
+                for &(vb, ob) in slots.iter().flatten() {
+                    if va <= vb {
+                        entries.push((va, vb, (ri, oa, ob)));
                     }
-                    let k = *index.entry((va, vb)).or_insert_with(|| {
-                        pairs.push(((va, vb), Vec::new()));
-                        pairs.len() - 1
-                    });
-                    pairs[k].1.push((ri, oa, ob));
                 }
             }
         }
-        pairs.sort_by_key(|p| p.0);
-        let mut hblocks = Vec::with_capacity(pairs.len());
+        entries.sort_by_key(|e| (e.0, e.1));
+        let mut hblocks: Vec<HBlock> = Vec::new();
         let mut hess_len = 0;
-        let mut row_adj = vec![Vec::new(); nvar];
-        for (k, ((i, j), contributions)) in pairs.into_iter().enumerate() {
-            let ni = var_offset[i + 1] - var_offset[i];
-            let nj = var_offset[j + 1] - var_offset[j];
-            hblocks.push(HBlock {
-                row: i,
-                col: j,
-                offset: hess_len,
-                contributions,
-            });
-            hess_len += ni * nj;
-            row_adj[i].push((k, false));
-            if i != j {
-                row_adj[j].push((k, true));
+        for (i, j, c) in entries {
+            let new_block = hblocks.last().is_none_or(|h| (h.row, h.col) != (i, j));
+            if new_block {
+                hblocks.push(HBlock {
+                    row: i,
+                    col: j,
+                    offset: hess_len,
+                    contributions: Vec::new(),
+                });
+                hess_len +=
+                    (var_offset[i + 1] - var_offset[i]) * (var_offset[j + 1] - var_offset[j]);
+            }
+            if c.0 != usize::MAX {
+                hblocks.last_mut().unwrap().contributions.push(c);
             }
         }
         Layout {
@@ -142,7 +143,6 @@ impl Layout {
             jac_offset,
             hblocks,
             hess_len,
-            row_adj,
             var_jac,
         }
     }
@@ -215,31 +215,40 @@ impl Layout {
         residuals: &mut [f64],
         jac: Option<&mut [f64]>,
     ) -> Option<f64> {
-        let mut rslices: Vec<&mut [f64]> = Vec::with_capacity(problem.residuals.len());
-        let mut rest = residuals;
-        for w in self.res_offset.windows(2) {
-            let (a, b) = rest.split_at_mut(w[1] - w[0]);
-            rslices.push(a);
-            rest = b;
-        }
-        let mut jslices: Vec<Option<&mut [f64]>> = Vec::with_capacity(problem.residuals.len());
-        match jac {
-            Some(j) => {
-                let mut rest = j;
-                for w in self.jac_offset.windows(2) {
-                    let (a, b) = rest.split_at_mut(w[1] - w[0]);
-                    jslices.push(Some(a));
-                    rest = b;
-                }
-            }
-            None => jslices.resize_with(problem.residuals.len(), || None),
-        }
+        self.evaluate_keeping_raw(problem, x, residuals, jac, None)
+    }
+
+    /// [`Layout::evaluate`] that also copies the raw (uncorrected) residuals into `raw`.
+    pub fn evaluate_keeping_raw(
+        &self,
+        problem: &Problem,
+        x: &[f64],
+        residuals: &mut [f64],
+        jac: Option<&mut [f64]>,
+        raw: Option<&mut [f64]>,
+    ) -> Option<f64> {
+        let nres = problem.residuals.len();
+        let rslices = split_at_offsets(residuals, &self.res_offset);
+        let jslices: Vec<Option<&mut [f64]>> = match jac {
+            Some(j) => split_at_offsets(j, &self.jac_offset)
+                .into_iter()
+                .map(Some)
+                .collect(),
+            None => (0..nres).map(|_| None).collect(),
+        };
+        let raws: Vec<Option<&mut [f64]>> = match raw {
+            Some(r) => split_at_offsets(r, &self.res_offset)
+                .into_iter()
+                .map(Some)
+                .collect(),
+            None => (0..nres).map(|_| None).collect(),
+        };
         rslices
             .into_par_iter()
-            .zip(jslices.into_par_iter())
+            .zip(jslices.into_par_iter().zip(raws))
             .enumerate()
-            .with_min_len(32)
-            .map(|(ri, (r, jac))| self.evaluate_block(problem, x, ri, r, jac))
+            .with_min_len(64)
+            .map(|(ri, (r, (jac, raw)))| self.evaluate_block(problem, x, ri, r, jac, raw))
             .try_reduce(|| 0.0, |a, b| Some(a + b))
     }
 
@@ -250,34 +259,52 @@ impl Layout {
         ri: usize,
         r: &mut [f64],
         jac: Option<&mut [f64]>,
+        raw: Option<&mut [f64]>,
     ) -> Option<f64> {
         let rb = &problem.residuals[ri];
+        let nb = rb.blocks.len();
         let size = |i: usize| problem.parameters[rb.blocks[i].0].values.len();
-        let params: Vec<&[f64]> = rb
-            .blocks
-            .iter()
-            .map(|id| {
-                let o = self.param_offset[id.0];
-                &x[o..o + problem.parameters[id.0].values.len()]
-            })
-            .collect();
+        // Argument lists on the stack for the usual few blocks: no allocation per block.
+        let mut param_buf: [&[f64]; INLINE_BLOCKS] = [&[]; INLINE_BLOCKS];
+        let mut param_vec: Vec<&[f64]>;
+        let params: &mut [&[f64]] = if nb <= INLINE_BLOCKS {
+            &mut param_buf[..nb]
+        } else {
+            param_vec = vec![&[]; nb];
+            &mut param_vec
+        };
+        for (p, id) in params.iter_mut().zip(&rb.blocks) {
+            let o = self.param_offset[id.0];
+            *p = &x[o..o + problem.parameters[id.0].values.len()];
+        }
         let m = r.len();
-        let mut parts: Option<Vec<Option<&mut [f64]>>> = jac.map(|jac| {
-            let mut parts = Vec::with_capacity(rb.blocks.len());
-            let mut rest = jac;
-            for (i, slot) in self.jac_slots[ri].iter().enumerate() {
-                if slot.is_some() {
-                    let (a, b) = rest.split_at_mut(m * size(i));
-                    parts.push(Some(a));
-                    rest = b;
+        let mut part_buf: [Option<&mut [f64]>; INLINE_BLOCKS] = [const { None }; INLINE_BLOCKS];
+        let mut part_vec: Vec<Option<&mut [f64]>> = Vec::new();
+        let mut parts: Option<&mut [Option<&mut [f64]>]> = match jac {
+            None => None,
+            Some(jac) => {
+                let parts: &mut [Option<&mut [f64]>] = if nb <= INLINE_BLOCKS {
+                    &mut part_buf[..nb]
                 } else {
-                    parts.push(None);
+                    part_vec.resize_with(nb, || None);
+                    &mut part_vec
+                };
+                let mut rest = jac;
+                for (i, slot) in self.jac_slots[ri].iter().enumerate() {
+                    if slot.is_some() {
+                        let (a, b) = std::mem::take(&mut rest).split_at_mut(m * size(i));
+                        parts[i] = Some(a);
+                        rest = b;
+                    }
                 }
+                Some(parts)
             }
-            parts
-        });
-        if !rb.cost.evaluate(&params, r, parts.as_deref_mut()) {
+        };
+        if !rb.cost.evaluate(params, r, parts.as_deref_mut()) {
             return None;
+        }
+        if let Some(raw) = raw {
+            raw.copy_from_slice(r);
         }
         let s: f64 = r.iter().map(|v| v * v).sum();
         if !s.is_finite() {
@@ -461,39 +488,37 @@ impl Layout {
         }
     }
 
-    /// y = H v for the symmetric matrix whose upper block triangle is stored, parallel by
-    /// block row.
-    pub fn hess_mul(&self, hess: &[f64], v: &[f64]) -> Vec<f64> {
-        let mut y = vec![0.0; self.num_free()];
-        self.per_var_mut(&mut y)
-            .into_par_iter()
-            .enumerate()
-            .with_min_len(64)
-            .for_each(|(i, yi)| {
-                for &(k, transposed) in &self.row_adj[i] {
-                    let h = &self.hblocks[k];
-                    let ni = self.var_size(h.row);
-                    let nj = self.var_size(h.col);
-                    let blk = &self.hess_block(hess, k);
-                    if !transposed {
-                        let vj = &v[self.var_offset[h.col]..self.var_offset[h.col + 1]];
-                        for (a, y) in yi.iter_mut().enumerate() {
-                            let row = &blk[a * nj..(a + 1) * nj];
-                            *y += row.iter().zip(vj).map(|(p, q)| p * q).sum::<f64>();
+    /// xᵀ H y for the symmetric matrix whose upper block triangle is stored: one pass over the
+    /// stored blocks in parallel, no output vector (the dogleg needs only such forms).
+    pub fn hess_form(&self, hess: &[f64], x: &[f64], y: &[f64]) -> f64 {
+        self.hblocks
+            .par_iter()
+            .with_min_len(256)
+            .map(|h| {
+                let nj = self.var_size(h.col);
+                let blk = &hess[h.offset..h.offset + self.var_size(h.row) * nj];
+                let (oi, oj) = (self.var_offset[h.row], self.var_offset[h.col]);
+                let (xi, yi) = (&x[oi..oi + blk.len() / nj], &y[oi..oi + blk.len() / nj]);
+                let (xj, yj) = (&x[oj..oj + nj], &y[oj..oj + nj]);
+                let mut total = 0.0;
+                if h.row == h.col {
+                    for (row, &xa) in blk.chunks_exact(nj).zip(xi) {
+                        total += xa * row.iter().zip(yj).map(|(b, y)| b * y).sum::<f64>();
+                    }
+                } else {
+                    // x_iᵀ B y_j + x_jᵀ Bᵀ y_i.
+                    for (row, (&xa, &ya)) in blk.chunks_exact(nj).zip(xi.iter().zip(yi)) {
+                        let (mut by, mut bx) = (0.0, 0.0);
+                        for ((b, y), x) in row.iter().zip(yj).zip(xj) {
+                            by += b * y;
+                            bx += b * x;
                         }
-                    } else {
-                        // Stored block is H_ji (rows: block j = h.row); y_i += H_jiᵀ v_j.
-                        let vj = &v[self.var_offset[h.row]..self.var_offset[h.row + 1]];
-                        for (a, &vja) in vj.iter().enumerate().take(ni) {
-                            let row = &blk[a * nj..(a + 1) * nj];
-                            for (y, &p) in yi.iter_mut().zip(row) {
-                                *y += p * vja;
-                            }
-                        }
+                        total += xa * by + ya * bx;
                     }
                 }
-            });
-        y
+                total
+            })
+            .sum()
     }
 
     pub fn hess_block<'h>(&self, hess: &'h [f64], k: usize) -> &'h [f64] {
@@ -519,5 +544,98 @@ impl Layout {
             }
         }
         d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::{CostFunction, Loss};
+
+    /// r = A [x_a; x_b] − t over two blocks of sizes 2 and 3.
+    struct Pair {
+        a: [f64; 10],
+    }
+
+    impl CostFunction for Pair {
+        fn num_residuals(&self) -> usize {
+            2
+        }
+        fn parameter_block_sizes(&self) -> &[usize] {
+            &[2, 3]
+        }
+        fn evaluate(
+            &self,
+            p: &[&[f64]],
+            r: &mut [f64],
+            j: Option<&mut [Option<&mut [f64]>]>,
+        ) -> bool {
+            let x = [p[0][0], p[0][1], p[1][0], p[1][1], p[1][2]];
+            for (rk, row) in r.iter_mut().zip(self.a.chunks_exact(5)) {
+                *rk = row.iter().zip(&x).map(|(a, x)| a * x).sum::<f64>() - 1.0;
+            }
+            if let Some(j) = j {
+                if let Some(ja) = j[0].as_deref_mut() {
+                    for k in 0..2 {
+                        ja[k * 2..k * 2 + 2].copy_from_slice(&self.a[k * 5..k * 5 + 2]);
+                    }
+                }
+                if let Some(jb) = j[1].as_deref_mut() {
+                    for k in 0..2 {
+                        jb[k * 3..k * 3 + 3].copy_from_slice(&self.a[k * 5 + 2..k * 5 + 5]);
+                    }
+                }
+            }
+            true
+        }
+    }
+
+    #[test]
+    fn hessian_form_matches_the_dense_matrix() {
+        let mut p = Problem::new();
+        let blocks: Vec<_> = (0..4)
+            .map(|i| {
+                if i % 2 == 0 {
+                    p.add_parameter_block(&[0.1 * i as f64, 0.2])
+                } else {
+                    p.add_parameter_block(&[0.3, -0.1 * i as f64, 0.5])
+                }
+            })
+            .collect();
+        // Blocks 0,2 have size 2 and 1,3 size 3; couple (0,1), (2,1), (2,3), (0,3).
+        for (k, (a, b)) in [(0, 1), (2, 1), (2, 3), (0, 3)].into_iter().enumerate() {
+            let mut m = [0.0; 10];
+            for (c, v) in m.iter_mut().enumerate() {
+                *v = ((k * 10 + c) as f64 * 0.37).sin();
+            }
+            p.add_residual_block(Pair { a: m }, Loss::Trivial, &[blocks[a], blocks[b]])
+                .unwrap();
+        }
+        let layout = Layout::new(&p);
+        let x = layout.gather(&p);
+        let mut r = vec![0.0; layout.num_residuals()];
+        let mut jac = vec![0.0; *layout.jac_offset.last().unwrap()];
+        let mut raw = vec![0.0; layout.num_residuals()];
+        layout
+            .evaluate_keeping_raw(&p, &x, &mut r, Some(&mut jac), Some(&mut raw))
+            .unwrap();
+        assert_eq!(r, raw, "trivial loss: corrected residuals are the raw ones");
+        let mut hess = vec![0.0; layout.hess_len];
+        layout.assemble_hessian(&jac, &mut hess);
+        let n = layout.num_free();
+        let dense = layout.dense_hessian(&hess);
+        let u: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).cos()).collect();
+        let v: Vec<f64> = (0..n).map(|i| (i as f64 * 1.3).sin()).collect();
+        let mut expected = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                expected += u[i] * dense[j * n + i] * v[j];
+            }
+        }
+        let got = layout.hess_form(&hess, &u, &v);
+        assert!(
+            (got - expected).abs() <= 1e-12 * expected.abs().max(1.0),
+            "{got} vs {expected}"
+        );
     }
 }
