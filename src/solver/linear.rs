@@ -370,6 +370,59 @@ fn small_cholesky_solve(l: &[f64], n: usize, x: &mut [f64]) {
     }
 }
 
+/// out (NI × NJ) −= Σ over `pairs` (s1, s2) of W_s1 (NI × NE) · Gᵀ_s2 (NE × NJ), with the
+/// products summed in registers first.
+fn subtract_products<const NI: usize, const NE: usize, const NJ: usize>(
+    out: &mut [f64],
+    pairs: &[(usize, usize)],
+    w: &[f64],
+    gt: &[f64],
+    slot_off: &[usize],
+) {
+    let mut acc = [[0.0f64; NJ]; NI];
+    for &(s1, s2) in pairs {
+        let wi = &w[slot_off[s1]..][..NI * NE];
+        let gj = &gt[slot_off[s2]..][..NE * NJ];
+        for (a, row) in acc.iter_mut().enumerate() {
+            for k in 0..NE {
+                let wv = wi[a * NE + k];
+                let grow = &gj[k * NJ..(k + 1) * NJ];
+                for (o, &gv) in row.iter_mut().zip(grow) {
+                    *o += wv * gv;
+                }
+            }
+        }
+    }
+    for (orow, row) in out.chunks_exact_mut(NJ).zip(&acc) {
+        for (o, &v) in orow.iter_mut().zip(row) {
+            *o -= v;
+        }
+    }
+}
+
+/// out (NI rows of stride `stride`, NJ columns) += W (NI × NE) · Gᵀ (NE × NJ).
+fn add_product_strided<const NI: usize, const NE: usize, const NJ: usize>(
+    out: &mut [f64],
+    stride: usize,
+    w: &[f64],
+    gt: &[f64],
+) {
+    let w = &w[..NI * NE];
+    let gt = &gt[..NE * NJ];
+    for a in 0..NI {
+        let mut row = [0.0f64; NJ];
+        for k in 0..NE {
+            let wv = w[a * NE + k];
+            for (o, &gv) in row.iter_mut().zip(&gt[k * NJ..(k + 1) * NJ]) {
+                *o += wv * gv;
+            }
+        }
+        for (o, v) in out[a * stride..a * stride + NJ].iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
 /// Splits `buf` into consecutive pieces of the given lengths.
 fn split_lengths<'a>(mut buf: &'a mut [f64], lengths: &[usize]) -> Vec<&'a mut [f64]> {
     let mut out = Vec::with_capacity(lengths.len());
@@ -610,6 +663,7 @@ impl SchurState {
     }
 
     fn solve(&mut self, layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+        let t0 = std::time::Instant::now();
         let (elim, elim_diag, elim_slots) = (&self.elim, &self.elim_diag, &self.elim_slots);
         let (slot_keep, slot_h, slot_tr, slot_off, slot_ne) = (
             &self.slot_keep,
@@ -646,6 +700,21 @@ impl SchurState {
                 }
                 y.copy_from_slice(&b[oe..oe + ne]);
                 small_cholesky_solve(fac, ne, y);
+                // A⁻¹ explicitly (ne solves), so each W = G A⁻¹ is a plain product rather than
+                // n_a triangular solves.
+                let mut inv_buf = [0.0f64; 64];
+                let mut inv_vec = Vec::new();
+                let inv: &mut [f64] = if ne * ne <= inv_buf.len() {
+                    &mut inv_buf[..ne * ne]
+                } else {
+                    inv_vec.resize(ne * ne, 0.0);
+                    &mut inv_vec
+                };
+                for (k, col) in inv.chunks_exact_mut(ne).enumerate() {
+                    col[k] = 1.0;
+                    small_cholesky_solve(fac, ne, col);
+                }
+                let inv: &[f64] = inv;
                 let range = elim_slots[i].clone();
                 let base = if range.is_empty() {
                     0
@@ -667,13 +736,16 @@ impl SchurState {
                             }
                         }
                     }
-                    // Row r of W is A⁻¹ times column r of Gᵀ (A is symmetric).
+                    // W[r, :] = Σ_k G[r, k] A⁻¹[k, :], with G[r, k] = Gᵀ[k, r].
                     let wm = &mut w[o..o + na * ne];
                     for (r, row) in wm.chunks_exact_mut(ne).enumerate() {
-                        for (k, v) in row.iter_mut().enumerate() {
-                            *v = gt[k * na + r];
+                        row.fill(0.0);
+                        for (k, irow) in inv.chunks_exact(ne).enumerate() {
+                            let gv = gt[k * na + r];
+                            for (v, &iv) in row.iter_mut().zip(irow) {
+                                *v += gv * iv;
+                            }
                         }
-                        small_cholesky_solve(fac, ne, row);
                     }
                 }
                 true
@@ -681,14 +753,65 @@ impl SchurState {
         if !ok {
             return None;
         }
+        let t1 = t0.elapsed();
         // 2. S = H_KK − Σ_e W_ie G_jeᵀ, block by block; the reduced right-hand side
         //    r = b_K − Σ_e G_ie y_e, block row by block row.
         let (g, w, y, pairs) = (&self.g, &self.w, &self.y, &self.pairs);
         let elim_off = &self.elim_off;
         let slot_elim = &self.slot_elim;
+        let dense_backend = matches!(self.backend, ReducedSolver::Dense);
+        let nr = *self.keep_offset.last().unwrap();
+        // Dense reduced system: the Σ W Gᵀ products are accumulated point by point (each point's
+        // W and G are contiguous, so this streams through memory) into a few thread-local dense
+        // matrices, summed at the end. Entry (i, j), i ≤ j, of the upper block triangle.
+        let dense_products: Option<Vec<f64>> = dense_backend.then(|| {
+            let chunks = (2 * rayon::current_num_threads()).clamp(1, elim.len().max(1));
+            let per = elim.len().div_ceil(chunks);
+            let keep_offset = &self.keep_offset;
+            (0..chunks)
+                .into_par_iter()
+                .map(|c| {
+                    let mut acc = vec![0.0; nr * nr];
+                    for range in
+                        &elim_slots[(c * per).min(elim.len())..((c + 1) * per).min(elim.len())]
+                    {
+                        for s1 in range.clone() {
+                            for s2 in range.clone() {
+                                let (ka, kb) = (slot_keep[s1], slot_keep[s2]);
+                                if ka > kb {
+                                    continue;
+                                }
+                                let (na, nb, ne) = (keep_size(ka), keep_size(kb), slot_ne[s1]);
+                                let wa = &w[slot_off[s1]..slot_off[s1] + na * ne];
+                                let gb = &g[slot_off[s2]..slot_off[s2] + nb * ne];
+                                let out = &mut acc[keep_offset[ka] * nr + keep_offset[kb]..];
+                                if (na, ne, nb) == (6, 3, 6) {
+                                    add_product_strided::<6, 3, 6>(out, nr, wa, gb);
+                                } else {
+                                    for (p, wrow) in wa.chunks_exact(ne).enumerate() {
+                                        let orow = &mut out[p * nr..p * nr + nb];
+                                        for (&wv, grow) in wrow.iter().zip(gb.chunks_exact(nb)) {
+                                            for (o, &gv) in orow.iter_mut().zip(grow) {
+                                                *o += wv * gv;
+                                            }
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    acc
+                })
+                .reduce_with(|mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                })
+                .unwrap_or_else(|| vec![0.0; nr * nr])
+        });
+        let sparse_blocks: &[ReducedBlock] = if dense_backend { &[] } else { &self.rblocks };
         split_lengths(&mut self.s, &self.rblock_len)
             .into_par_iter()
-            .zip(self.rblocks.par_iter())
+            .zip(sparse_blocks.par_iter())
             .with_min_len(16)
             .for_each(|(out, r)| {
                 match r.h {
@@ -697,7 +820,14 @@ impl SchurState {
                 }
                 let ni = keep_size(r.row);
                 let nj = keep_size(r.col);
-                for &(s1, s2) in &pairs[r.pairs.clone()] {
+                let block_pairs = &pairs[r.pairs.clone()];
+                // Bundle adjustment's shape (6-parameter cameras, 3-parameter points) gets a
+                // kernel of fixed sizes the compiler unrolls and vectorises.
+                if ni == 6 && nj == 6 && block_pairs.iter().all(|&(s1, _)| slot_ne[s1] == 3) {
+                    subtract_products::<6, 3, 6>(out, block_pairs, w, g, slot_off);
+                    return;
+                }
+                for &(s1, s2) in block_pairs {
                     let ne = slot_ne[s1];
                     let wi = &w[slot_off[s1]..slot_off[s1] + ni * ne];
                     let gtj = &g[slot_off[s2]..slot_off[s2] + nj * ne];
@@ -711,7 +841,6 @@ impl SchurState {
                     }
                 }
             });
-        let nr = *self.keep_offset.last().unwrap();
         let mut rhs = vec![0.0; nr];
         let mut dk = vec![0.0; nr];
         let keep_len: Vec<usize> = (0..keep.len()).map(keep_size).collect();
@@ -737,20 +866,27 @@ impl SchurState {
                     }
                 }
             });
+        let t2 = t0.elapsed();
         // 3. The reduced system.
         let xk = match &mut self.backend {
             ReducedSolver::Empty => Vec::new(),
             ReducedSolver::Dense => {
-                let mut a = Mat::<f64>::zeros(nr, nr);
+                let acc = dense_products
+                    .as_deref()
+                    .expect("dense products accumulated");
+                let mut a = Mat::from_fn(nr, nr, |i, j| -acc[i.min(j) * nr + i.max(j)]);
                 for r in &self.rblocks {
+                    let Some(k) = r.h else { continue };
                     let ni = keep_size(r.row);
                     let nj = keep_size(r.col);
                     let (oi, oj) = (self.keep_offset[r.row], self.keep_offset[r.col]);
-                    let blk = &self.s[r.offset..r.offset + ni * nj];
+                    let blk = layout.hess_block(hess, k);
                     for p in 0..ni {
                         for q in 0..nj {
-                            a[(oi + p, oj + q)] = blk[p * nj + q];
-                            a[(oj + q, oi + p)] = blk[p * nj + q];
+                            a[(oi + p, oj + q)] += blk[p * nj + q];
+                            if r.row != r.col {
+                                a[(oj + q, oi + p)] += blk[p * nj + q];
+                            }
                         }
                     }
                 }
@@ -764,6 +900,7 @@ impl SchurState {
             }
             ReducedSolver::Sparse(sp) => sp.solve(&self.s, &dk, &rhs)?,
         };
+        let t3 = t0.elapsed();
         // 4. Back substitution: x_e = y_e − Σ_a W_aeᵀ x_a.
         let mut out = vec![0.0; layout.num_free()];
         for (a, &v) in keep.iter().enumerate() {
@@ -796,6 +933,13 @@ impl SchurState {
             let ne = layout.var_size(e);
             out[o..o + ne].copy_from_slice(&xe[elim_off[i]..elim_off[i] + ne]);
         }
+        tracing::trace!(
+            eliminate = t1.as_secs_f64(),
+            reduce = (t2 - t1).as_secs_f64(),
+            factor = (t3 - t2).as_secs_f64(),
+            back = (t0.elapsed() - t3).as_secs_f64(),
+            "schur solve stages (s)"
+        );
         Some(out)
     }
 }
