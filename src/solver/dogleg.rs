@@ -247,6 +247,17 @@ pub(crate) fn solve(
         return Ok(summary);
     }
 
+    // Non-monotonic steps (Ceres's rule): the reference cost and the model decrease accumulated
+    // since it, the best cost and point so far, and the candidate for the next reference.
+    let nonmonotonic = options.max_consecutive_nonmonotonic_steps > 0;
+    let mut reference_cost = cost;
+    let mut reference_model_decrease = 0.0;
+    let mut candidate_reference_cost = cost;
+    let mut candidate_model_decrease = 0.0;
+    let mut minimum_cost = cost;
+    let mut consecutive_nonmonotonic = 0usize;
+    let mut best_x: Option<Vec<f64>> = None;
+
     let mut outcome: Option<(TerminationType, String)> = None;
     for iteration in 1..=options.max_iterations {
         let it_start = Instant::now();
@@ -317,6 +328,10 @@ pub(crate) fn solve(
         let mut ratio = 0.0;
         if let Some(decrease) = decrease {
             ratio = decrease / model_decrease;
+            if nonmonotonic && let Some(c) = candidate_cost {
+                let historical = (reference_cost - c) / (reference_model_decrease + model_decrease);
+                ratio = ratio.max(historical);
+            }
             if ratio > options.min_relative_decrease {
                 accepted = true;
                 cost_change = decrease;
@@ -324,9 +339,35 @@ pub(crate) fn solve(
         }
         if accepted {
             let old_cost = cost;
-            x = candidate;
+            let previous = std::mem::replace(&mut x, candidate);
             std::mem::swap(&mut raw, &mut cand);
             summary.num_successful_steps += 1;
+            if nonmonotonic {
+                let new_cost = candidate_cost.expect("an accepted step was evaluated");
+                reference_model_decrease += model_decrease;
+                candidate_model_decrease += model_decrease;
+                if new_cost < minimum_cost {
+                    minimum_cost = new_cost;
+                    best_x = None;
+                    consecutive_nonmonotonic = 0;
+                    candidate_reference_cost = new_cost;
+                    candidate_model_decrease = 0.0;
+                } else {
+                    if best_x.is_none() {
+                        // Entering a non-monotonic stretch: the point left is the best so far.
+                        best_x = Some(previous);
+                    }
+                    consecutive_nonmonotonic += 1;
+                    if new_cost > candidate_reference_cost {
+                        candidate_reference_cost = new_cost;
+                        candidate_model_decrease = 0.0;
+                    }
+                }
+                if consecutive_nonmonotonic == options.max_consecutive_nonmonotonic_steps {
+                    reference_cost = candidate_reference_cost;
+                    reference_model_decrease = candidate_model_decrease;
+                }
+            }
             // As Ceres does, the function tolerance is checked before linearising at the new
             // point: a converged solve needs no last Jacobian and linear solve.
             if cost_change.abs() <= options.function_tolerance * old_cost {
@@ -422,6 +463,12 @@ pub(crate) fn solve(
                 break;
             }
         }
+    }
+    if let Some(best) = best_x
+        && minimum_cost < cost
+    {
+        x = best;
+        cost = minimum_cost;
     }
     let (termination, message) = outcome.unwrap_or((
         TerminationType::NoConvergence,

@@ -68,6 +68,12 @@ pub struct SolverOptions {
     /// Never let the trust region's scaling diagonal D shrink (Moré's rule, as MINPACK does);
     /// Ceres recomputes it every iteration (false).
     pub monotone_scaling: bool,
+    /// Non-monotonic steps as in Ceres (`use_nonmonotonic_steps` with
+    /// `max_consecutive_nonmonotonic_steps`): a step may raise the cost if the decrease
+    /// measured from a reference cost of up to this many accepted steps back is good enough,
+    /// which lets the solver cross small bumps along narrow valleys. 0 (default) is monotonic.
+    /// The solve returns the best point visited.
+    pub max_consecutive_nonmonotonic_steps: usize,
     /// Log every iteration at info level (otherwise at debug level).
     pub log_iterations: bool,
 }
@@ -91,6 +97,7 @@ impl Default for SolverOptions {
             max_lm_diagonal: 1e32,
             monotone_scaling: false,
             min_regularization: 1e-8,
+            max_consecutive_nonmonotonic_steps: 0,
             log_iterations: false,
         }
     }

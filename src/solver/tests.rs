@@ -176,6 +176,47 @@ fn rosenbrock_from_the_classic_start() {
 }
 
 #[test]
+fn nonmonotonic_steps_reach_rosenbrocks_minimum_and_return_the_best_point() {
+    for dogleg_type in [DoglegType::Traditional, DoglegType::Subspace] {
+        for start in [[-1.2, 1.0], [3.0, -2.0], [-20.0, 30.0]] {
+            let mut p = Problem::new();
+            let x = p.add_parameter_block(&start);
+            p.add_residual_block(
+                Fn2 {
+                    m: 2,
+                    sizes: vec![2],
+                    f: rosenbrock(),
+                },
+                Loss::Trivial,
+                &[x],
+            )
+            .unwrap();
+            let s = p
+                .solve(&SolverOptions {
+                    dogleg_type,
+                    max_consecutive_nonmonotonic_steps: 5,
+                    ..tight()
+                })
+                .unwrap();
+            let v = p.parameters(x);
+            assert!(
+                (v[0] - 1.0).abs() < 1e-9 && (v[1] - 1.0).abs() < 1e-9,
+                "{dogleg_type:?} from {start:?}: {v:?}\n{}",
+                s.full_report()
+            );
+            assert_eq!(s.termination, TerminationType::Convergence);
+            let lowest = s
+                .iterations
+                .iter()
+                .map(|i| i.cost)
+                .fold(f64::INFINITY, f64::min);
+            assert!(s.final_cost <= lowest, "{} > {lowest}", s.final_cost);
+            assert_eq!(s.final_cost, p.cost().unwrap());
+        }
+    }
+}
+
+#[test]
 fn freudenstein_roth_reaches_a_stationary_point() {
     let f = |x: &[f64], r: &mut [f64], j: Option<&mut [f64]>| {
         r[0] = -13.0 + x[0] + ((5.0 - x[1]) * x[1] - 2.0) * x[1];
