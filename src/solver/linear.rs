@@ -765,7 +765,11 @@ impl SchurState {
         // W and G are contiguous, so this streams through memory) into a few thread-local dense
         // matrices, summed at the end. Entry (i, j), i ≤ j, of the upper block triangle.
         let dense_products: Option<Vec<f64>> = dense_backend.then(|| {
-            let chunks = (2 * rayon::current_num_threads()).clamp(1, elim.len().max(1));
+            // Two chunks per thread for balance, but at most ~16 M doubles of accumulators.
+            let chunks = (2 * rayon::current_num_threads())
+                .min(elim.len())
+                .min((1 << 24) / (nr * nr).max(1))
+                .max(1);
             let per = elim.len().div_ceil(chunks);
             let keep_offset = &self.keep_offset;
             (0..chunks)
