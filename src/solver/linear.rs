@@ -370,6 +370,59 @@ fn small_cholesky_solve(l: &[f64], n: usize, x: &mut [f64]) {
     }
 }
 
+/// out (NI × NJ) −= Σ over `pairs` (s1, s2) of W_s1 (NI × NE) · Gᵀ_s2 (NE × NJ), with the
+/// products summed in registers first.
+fn subtract_products<const NI: usize, const NE: usize, const NJ: usize>(
+    out: &mut [f64],
+    pairs: &[(usize, usize)],
+    w: &[f64],
+    gt: &[f64],
+    slot_off: &[usize],
+) {
+    let mut acc = [[0.0f64; NJ]; NI];
+    for &(s1, s2) in pairs {
+        let wi = &w[slot_off[s1]..][..NI * NE];
+        let gj = &gt[slot_off[s2]..][..NE * NJ];
+        for (a, row) in acc.iter_mut().enumerate() {
+            for k in 0..NE {
+                let wv = wi[a * NE + k];
+                let grow = &gj[k * NJ..(k + 1) * NJ];
+                for (o, &gv) in row.iter_mut().zip(grow) {
+                    *o += wv * gv;
+                }
+            }
+        }
+    }
+    for (orow, row) in out.chunks_exact_mut(NJ).zip(&acc) {
+        for (o, &v) in orow.iter_mut().zip(row) {
+            *o -= v;
+        }
+    }
+}
+
+/// out (NI rows of stride `stride`, NJ columns) += W (NI × NE) · Gᵀ (NE × NJ).
+fn add_product_strided<const NI: usize, const NE: usize, const NJ: usize>(
+    out: &mut [f64],
+    stride: usize,
+    w: &[f64],
+    gt: &[f64],
+) {
+    let w = &w[..NI * NE];
+    let gt = &gt[..NE * NJ];
+    for a in 0..NI {
+        let mut row = [0.0f64; NJ];
+        for k in 0..NE {
+            let wv = w[a * NE + k];
+            for (o, &gv) in row.iter_mut().zip(&gt[k * NJ..(k + 1) * NJ]) {
+                *o += wv * gv;
+            }
+        }
+        for (o, v) in out[a * stride..a * stride + NJ].iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
 /// Splits `buf` into consecutive pieces of the given lengths.
 fn split_lengths<'a>(mut buf: &'a mut [f64], lengths: &[usize]) -> Vec<&'a mut [f64]> {
     let mut out = Vec::with_capacity(lengths.len());
@@ -388,8 +441,9 @@ struct ReducedBlock {
     offset: usize,
     /// The H block between the two kept blocks, if a residual couples them.
     h: Option<usize>,
-    /// Slot pairs (slot of i, slot of j) through a common eliminated block.
-    pairs: Vec<(usize, usize)>,
+    /// Its slot pairs (slot of i, slot of j) through a common eliminated block, a range of
+    /// [`SchurState::pairs`].
+    pairs: std::ops::Range<usize>,
 }
 
 enum ReducedSolver {
@@ -416,7 +470,7 @@ pub(crate) struct SchurState {
     slot_h: Vec<usize>,
     /// True when the stored block is H_ea (e before a) rather than H_ae.
     slot_transposed: Vec<bool>,
-    /// Offset of the slot's n_a × n_e matrices G = H_ae and W = H_ae H_ee⁻¹.
+    /// Offset of the slot's matrices Gᵀ = H_ea (n_e × n_a) and W = H_ae H_ee⁻¹ (n_a × n_e).
     slot_off: Vec<usize>,
     /// The slot's eliminated block (index into `elim`) and its size n_e.
     slot_elim: Vec<usize>,
@@ -428,6 +482,7 @@ pub(crate) struct SchurState {
     keep_offset: Vec<usize>,
     keep_slots: Vec<Vec<usize>>,
     rblocks: Vec<ReducedBlock>,
+    pairs: Vec<(usize, usize)>,
     rblock_len: Vec<usize>,
     backend: ReducedSolver,
     // Workspaces.
@@ -521,40 +576,45 @@ impl SchurState {
             fac_off.push(fac_off.last().unwrap() + ne * ne);
         }
         // The reduced pattern: kept-kept H blocks, plus every pair joined through an
-        // eliminated block.
-        let mut index: std::collections::HashMap<(usize, usize), usize> =
-            std::collections::HashMap::new();
-        let mut rblocks: Vec<ReducedBlock> = Vec::new();
-        let mut entry = |rblocks: &mut Vec<ReducedBlock>, key: (usize, usize)| -> usize {
-            *index.entry(key).or_insert_with(|| {
-                rblocks.push(ReducedBlock {
-                    row: key.0,
-                    col: key.1,
-                    offset: 0,
-                    h: None,
-                    pairs: Vec::new(),
-                });
-                rblocks.len() - 1
-            })
-        };
-        for a in 0..keep.len() {
-            entry(&mut rblocks, (a, a));
-        }
+        // eliminated block. Entries (row, column, s1, s2): s1 = MAX marks the H block s2 (or,
+        // with s2 = MAX too, a diagonal placeholder). A stable sort groups them per block and
+        // keeps the pairs in elimination order.
+        const NONE: usize = usize::MAX;
+        let mut entries: Vec<(usize, usize, usize, usize)> =
+            (0..keep.len()).map(|a| (a, a, NONE, NONE)).collect();
         for &(key, k) in &kept_pairs {
-            let r = entry(&mut rblocks, key);
-            rblocks[r].h = Some(k);
+            entries.push((key.0, key.1, NONE, k));
         }
         for range in &elim_slots {
             for s1 in range.clone() {
                 for s2 in range.clone() {
                     if slot_keep[s1] <= slot_keep[s2] {
-                        let r = entry(&mut rblocks, (slot_keep[s1], slot_keep[s2]));
-                        rblocks[r].pairs.push((s1, s2));
+                        entries.push((slot_keep[s1], slot_keep[s2], s1, s2));
                     }
                 }
             }
         }
-        rblocks.sort_by_key(|r| (r.row, r.col));
+        entries.sort_by_key(|e| (e.0, e.1));
+        let mut rblocks: Vec<ReducedBlock> = Vec::new();
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        for (row, col, s1, s2) in entries {
+            if rblocks.last().is_none_or(|r| (r.row, r.col) != (row, col)) {
+                rblocks.push(ReducedBlock {
+                    row,
+                    col,
+                    offset: 0,
+                    h: None,
+                    pairs: pairs.len()..pairs.len(),
+                });
+            }
+            let r = rblocks.last_mut().unwrap();
+            if s1 != NONE {
+                pairs.push((s1, s2));
+                r.pairs.end = pairs.len();
+            } else if s2 != NONE {
+                r.h = Some(s2);
+            }
+        }
         let mut s_len = 0;
         let mut rblock_len = Vec::with_capacity(rblocks.len());
         for r in &mut rblocks {
@@ -596,12 +656,14 @@ impl SchurState {
             keep_offset,
             keep_slots,
             rblocks,
+            pairs,
             rblock_len,
             backend,
         })
     }
 
     fn solve(&mut self, layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+        let t0 = std::time::Instant::now();
         let (elim, elim_diag, elim_slots) = (&self.elim, &self.elim_diag, &self.elim_slots);
         let (slot_keep, slot_h, slot_tr, slot_off, slot_ne) = (
             &self.slot_keep,
@@ -638,6 +700,21 @@ impl SchurState {
                 }
                 y.copy_from_slice(&b[oe..oe + ne]);
                 small_cholesky_solve(fac, ne, y);
+                // A⁻¹ explicitly (ne solves), so each W = G A⁻¹ is a plain product rather than
+                // n_a triangular solves.
+                let mut inv_buf = [0.0f64; 64];
+                let mut inv_vec = Vec::new();
+                let inv: &mut [f64] = if ne * ne <= inv_buf.len() {
+                    &mut inv_buf[..ne * ne]
+                } else {
+                    inv_vec.resize(ne * ne, 0.0);
+                    &mut inv_vec
+                };
+                for (k, col) in inv.chunks_exact_mut(ne).enumerate() {
+                    col[k] = 1.0;
+                    small_cholesky_solve(fac, ne, col);
+                }
+                let inv: &[f64] = inv;
                 let range = elim_slots[i].clone();
                 let base = if range.is_empty() {
                     0
@@ -647,22 +724,28 @@ impl SchurState {
                 for s in range {
                     let na = keep_size(slot_keep[s]);
                     let o = slot_off[s] - base;
-                    let gm = &mut g[o..o + na * ne];
+                    let gt = &mut g[o..o + na * ne];
                     let blk = layout.hess_block(hess, slot_h[s]);
                     if slot_tr[s] {
-                        // Stored as H_ea, ne × na.
+                        // Stored as H_ea, ne × na, the layout kept here.
+                        gt.copy_from_slice(blk);
+                    } else {
                         for r in 0..na {
                             for k in 0..ne {
-                                gm[r * ne + k] = blk[k * na + r];
+                                gt[k * na + r] = blk[r * ne + k];
                             }
                         }
-                    } else {
-                        gm.copy_from_slice(blk);
                     }
+                    // W[r, :] = Σ_k G[r, k] A⁻¹[k, :], with G[r, k] = Gᵀ[k, r].
                     let wm = &mut w[o..o + na * ne];
-                    wm.copy_from_slice(gm);
-                    for row in wm.chunks_exact_mut(ne) {
-                        small_cholesky_solve(fac, ne, row);
+                    for (r, row) in wm.chunks_exact_mut(ne).enumerate() {
+                        row.fill(0.0);
+                        for (k, irow) in inv.chunks_exact(ne).enumerate() {
+                            let gv = gt[k * na + r];
+                            for (v, &iv) in row.iter_mut().zip(irow) {
+                                *v += gv * iv;
+                            }
+                        }
                     }
                 }
                 true
@@ -670,14 +753,69 @@ impl SchurState {
         if !ok {
             return None;
         }
+        let t1 = t0.elapsed();
         // 2. S = H_KK − Σ_e W_ie G_jeᵀ, block by block; the reduced right-hand side
         //    r = b_K − Σ_e G_ie y_e, block row by block row.
-        let (g, w, y) = (&self.g, &self.w, &self.y);
+        let (g, w, y, pairs) = (&self.g, &self.w, &self.y, &self.pairs);
         let elim_off = &self.elim_off;
         let slot_elim = &self.slot_elim;
+        let dense_backend = matches!(self.backend, ReducedSolver::Dense);
+        let nr = *self.keep_offset.last().unwrap();
+        // Dense reduced system: the Σ W Gᵀ products are accumulated point by point (each point's
+        // W and G are contiguous, so this streams through memory) into a few thread-local dense
+        // matrices, summed at the end. Entry (i, j), i ≤ j, of the upper block triangle.
+        let dense_products: Option<Vec<f64>> = dense_backend.then(|| {
+            // Two chunks per thread for balance, but at most ~16 M doubles of accumulators.
+            let chunks = (2 * rayon::current_num_threads())
+                .min(elim.len())
+                .min((1 << 24) / (nr * nr).max(1))
+                .max(1);
+            let per = elim.len().div_ceil(chunks);
+            let keep_offset = &self.keep_offset;
+            (0..chunks)
+                .into_par_iter()
+                .map(|c| {
+                    let mut acc = vec![0.0; nr * nr];
+                    for range in
+                        &elim_slots[(c * per).min(elim.len())..((c + 1) * per).min(elim.len())]
+                    {
+                        for s1 in range.clone() {
+                            for s2 in range.clone() {
+                                let (ka, kb) = (slot_keep[s1], slot_keep[s2]);
+                                if ka > kb {
+                                    continue;
+                                }
+                                let (na, nb, ne) = (keep_size(ka), keep_size(kb), slot_ne[s1]);
+                                let wa = &w[slot_off[s1]..slot_off[s1] + na * ne];
+                                let gb = &g[slot_off[s2]..slot_off[s2] + nb * ne];
+                                let out = &mut acc[keep_offset[ka] * nr + keep_offset[kb]..];
+                                if (na, ne, nb) == (6, 3, 6) {
+                                    add_product_strided::<6, 3, 6>(out, nr, wa, gb);
+                                } else {
+                                    for (p, wrow) in wa.chunks_exact(ne).enumerate() {
+                                        let orow = &mut out[p * nr..p * nr + nb];
+                                        for (&wv, grow) in wrow.iter().zip(gb.chunks_exact(nb)) {
+                                            for (o, &gv) in orow.iter_mut().zip(grow) {
+                                                *o += wv * gv;
+                                            }
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    acc
+                })
+                .reduce_with(|mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                })
+                .unwrap_or_else(|| vec![0.0; nr * nr])
+        });
+        let sparse_blocks: &[ReducedBlock] = if dense_backend { &[] } else { &self.rblocks };
         split_lengths(&mut self.s, &self.rblock_len)
             .into_par_iter()
-            .zip(self.rblocks.par_iter())
+            .zip(sparse_blocks.par_iter())
             .with_min_len(16)
             .for_each(|(out, r)| {
                 match r.h {
@@ -686,18 +824,27 @@ impl SchurState {
                 }
                 let ni = keep_size(r.row);
                 let nj = keep_size(r.col);
-                for &(s1, s2) in &r.pairs {
+                let block_pairs = &pairs[r.pairs.clone()];
+                // Bundle adjustment's shape (6-parameter cameras, 3-parameter points) gets a
+                // kernel of fixed sizes the compiler unrolls and vectorises.
+                if ni == 6 && nj == 6 && block_pairs.iter().all(|&(s1, _)| slot_ne[s1] == 3) {
+                    subtract_products::<6, 3, 6>(out, block_pairs, w, g, slot_off);
+                    return;
+                }
+                for &(s1, s2) in block_pairs {
                     let ne = slot_ne[s1];
                     let wi = &w[slot_off[s1]..slot_off[s1] + ni * ne];
-                    let gj = &g[slot_off[s2]..slot_off[s2] + nj * ne];
+                    let gtj = &g[slot_off[s2]..slot_off[s2] + nj * ne];
+                    // out −= W_i G_jᵀ, row by row: contiguous rows of G_jᵀ.
                     for (wrow, orow) in wi.chunks_exact(ne).zip(out.chunks_exact_mut(nj)) {
-                        for (o, grow) in orow.iter_mut().zip(gj.chunks_exact(ne)) {
-                            *o -= wrow.iter().zip(grow).map(|(p, q)| p * q).sum::<f64>();
+                        for (&wv, grow) in wrow.iter().zip(gtj.chunks_exact(nj)) {
+                            for (o, &gv) in orow.iter_mut().zip(grow) {
+                                *o -= wv * gv;
+                            }
                         }
                     }
                 }
             });
-        let nr = *self.keep_offset.last().unwrap();
         let mut rhs = vec![0.0; nr];
         let mut dk = vec![0.0; nr];
         let keep_len: Vec<usize> = (0..keep.len()).map(keep_size).collect();
@@ -715,26 +862,35 @@ impl SchurState {
                     let ne = slot_ne[s];
                     let ie = slot_elim[s];
                     let ye = &y[elim_off[ie]..elim_off[ie] + ne];
-                    let gm = &g[slot_off[s]..slot_off[s] + na * ne];
-                    for (rv, grow) in ra.iter_mut().zip(gm.chunks_exact(ne)) {
-                        *rv -= grow.iter().zip(ye).map(|(p, q)| p * q).sum::<f64>();
+                    let gt = &g[slot_off[s]..slot_off[s] + na * ne];
+                    for (&yv, grow) in ye.iter().zip(gt.chunks_exact(na)) {
+                        for (rv, &gv) in ra.iter_mut().zip(grow) {
+                            *rv -= gv * yv;
+                        }
                     }
                 }
             });
+        let t2 = t0.elapsed();
         // 3. The reduced system.
         let xk = match &mut self.backend {
             ReducedSolver::Empty => Vec::new(),
             ReducedSolver::Dense => {
-                let mut a = Mat::<f64>::zeros(nr, nr);
+                let acc = dense_products
+                    .as_deref()
+                    .expect("dense products accumulated");
+                let mut a = Mat::from_fn(nr, nr, |i, j| -acc[i.min(j) * nr + i.max(j)]);
                 for r in &self.rblocks {
+                    let Some(k) = r.h else { continue };
                     let ni = keep_size(r.row);
                     let nj = keep_size(r.col);
                     let (oi, oj) = (self.keep_offset[r.row], self.keep_offset[r.col]);
-                    let blk = &self.s[r.offset..r.offset + ni * nj];
+                    let blk = layout.hess_block(hess, k);
                     for p in 0..ni {
                         for q in 0..nj {
-                            a[(oi + p, oj + q)] = blk[p * nj + q];
-                            a[(oj + q, oi + p)] = blk[p * nj + q];
+                            a[(oi + p, oj + q)] += blk[p * nj + q];
+                            if r.row != r.col {
+                                a[(oj + q, oi + p)] += blk[p * nj + q];
+                            }
                         }
                     }
                 }
@@ -748,6 +904,7 @@ impl SchurState {
             }
             ReducedSolver::Sparse(sp) => sp.solve(&self.s, &dk, &rhs)?,
         };
+        let t3 = t0.elapsed();
         // 4. Back substitution: x_e = y_e − Σ_a W_aeᵀ x_a.
         let mut out = vec![0.0; layout.num_free()];
         for (a, &v) in keep.iter().enumerate() {
@@ -780,6 +937,13 @@ impl SchurState {
             let ne = layout.var_size(e);
             out[o..o + ne].copy_from_slice(&xe[elim_off[i]..elim_off[i] + ne]);
         }
+        tracing::trace!(
+            eliminate = t1.as_secs_f64(),
+            reduce = (t2 - t1).as_secs_f64(),
+            factor = (t3 - t2).as_secs_f64(),
+            back = (t0.elapsed() - t3).as_secs_f64(),
+            "schur solve stages (s)"
+        );
         Some(out)
     }
 }
