@@ -333,11 +333,9 @@ fn crop_camera_path_equals_full_frame_path() {
     println!(
         "detector crop: landmarks median {med:.3} px, max {max:.3} px apart; Jacobian columns {jac:.3}"
     );
-    // Measured median 1.07 px, max 2.65 px. The edge band spreads silhouettes half a pixel
-    // outward on average in the render's own pixels (docs/conventions.md, "Rendering"): half a
-    // crop pixel (~0.95 plate pixels) in the crop render, half a plate pixel in the full frame
-    // (median 0.38 px with the earlier, unbiased pair rule).
-    assert!(med < 1.5 && max < 4.0, "median {med} max {max}");
+    // The edge band straddles silhouettes (docs/conventions.md, "Rendering"), so neither path
+    // biases the silhouette's position.
+    assert!(med < 0.5 && max < 4.0, "median {med} max {max}");
 }
 
 fn rotation_error_deg(a: &Pose, b: &Pose) -> f64 {

@@ -1,12 +1,13 @@
-//! Analytic antialiasing of silhouette and self-occlusion edges by a one-pixel band outside
-//! them, in the manner of DEODR's edge overdraw but with a Euclidean distance: a pixel centre
-//! that sees a surface behind a silhouette edge, at distance `d < 1` pixel from the edge
-//! segment, is blended with weight `1 - d` toward the front triangle's shading at the nearest
-//! point of the edge. Over all silhouette edges the nearest one wins. Distance to a polyline
-//! and the shading at its nearest point are continuous in the vertices (also where consecutive
-//! edges meet, since they share the vertex and its shading), so the image is too; at `d = 0`
-//! the blend equals the triangle's own colour at the pixel centre, so a pixel centre entering
-//! the triangle changes nothing. docs/conventions.md, "Rendering", states the rule.
+//! Analytic antialiasing of silhouette and self-occlusion edges by a one-pixel band straddling
+//! them, in the manner of DEODR's edge overdraw but with a Euclidean distance `d` to the edge
+//! segment and a coverage `cov(s) = 1 - smoothstep(s + 1/2)` of the signed distance `s` (> 0
+//! outside). A pixel centre outside the edge (`0 <= d < 1/2`, seeing a surface behind it) is
+//! blended toward the front triangle's shading at the nearest edge point with weight `cov(d)`;
+//! one inside (`d < 1/2`, seeing the front surface) toward the colour behind the front triangle
+//! at the pixel (the background, or the triangle shown across the edge, shaded through the
+//! pixel's ray) with weight `1 - cov(-d) = cov(d)`. Both sides give half and half at `d = 0`, so
+//! the image is continuous, and the silhouette's area is not biased. Over all silhouette edges
+//! the nearest one wins. docs/conventions.md, "Rendering", states the rule.
 
 use facesolve_calib::PinholeCamera;
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};
@@ -15,15 +16,19 @@ use rayon::prelude::*;
 use super::geometry::{Frame, PixelRect, ray};
 use super::raster::NO_TRIANGLE;
 use super::shading::{Local, local_ray};
-use super::{RgbImage, Scene};
+use super::{Background, RgbImage, Scene};
 
 /// One blend: `image[target] += beta * (c_source - c_target)`, with `c_target` the unblended
-/// colour and `c_source` the front triangle's shading at `q`.
+/// colour and `c_source` the front triangle's shading at `q` (outer pixels), or the colour
+/// behind the front triangle at the pixel (inner pixels).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct AaItem {
     pub target: u32,
-    /// The front triangle owning the silhouette edge.
+    /// The triangle shading `c_source`: the front triangle owning the silhouette edge (outer
+    /// pixels), the triangle behind it (inner pixels), or `NO_TRIANGLE` for the background.
     pub source_tri: u32,
+    /// `c_source` is shaded through the target pixel's own ray (inner pixels), not through `q`.
+    pub at_pixel: bool,
     /// Vertices `a`, `b` of the silhouette edge.
     pub edge: [u32; 2],
     /// Position of the nearest edge point `q = a + lambda (b - a)` (pixels), `lambda` in [0, 1].
@@ -74,71 +79,33 @@ fn nearest(p: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> (f64, bool, 
     (lambda, interior, (p - (a + e * lambda)).norm())
 }
 
-/// Candidate blends of one silhouette edge: `(target, distance, lambda, interior)`.
-fn band(
-    frame: &Frame,
-    triangles: &[[u32; 3]],
-    seg: &Segment,
-    s: u32,
-    out: &mut Vec<(u32, f64, u32, f64, bool)>,
-) {
-    let (w, h) = (frame.width as usize, frame.height as usize);
-    let (a, b) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
-    let (za, zb) = (frame.cam[seg.a as usize].z, frame.cam[seg.b as usize].z);
-    let x0 = (a.x.min(b.x) - 1.0).ceil().max(0.0);
-    let x1 = (a.x.max(b.x) + 1.0).floor().min(w as f64 - 1.0);
-    let y0 = (a.y.min(b.y) - 1.0).ceil().max(0.0);
-    let y1 = (a.y.max(b.y) + 1.0).floor().min(h as f64 - 1.0);
-    if x0 > x1 || y0 > y1 {
-        return;
-    }
-    for y in y0 as usize..=y1 as usize {
-        for x in x0 as usize..=x1 as usize {
-            let p = Vector2::new(x as f64, y as f64);
-            let (lambda, interior, d) = nearest(&p, &a, &b);
-            if d >= 1.0 {
-                continue;
-            }
-            let i = y * w + x;
-            let id = frame.tri_id[i];
-            if id != NO_TRIANGLE {
-                // The front surface next to the edge (the triangle itself and the fans of its
-                // end vertices) is not behind it.
-                if id == seg.tri {
-                    continue;
-                }
-                if triangles[id as usize]
-                    .iter()
-                    .any(|&v| v == seg.a || v == seg.b)
-                {
-                    continue;
-                }
-                // Perspective-correct depth of q: 1/z is linear along the projected edge.
-                let zq = 1.0 / ((1.0 - lambda) / za + lambda / zb);
-                if frame.depth[i] <= zq {
-                    continue;
-                }
-            }
-            out.push((i as u32, d, s, lambda, interior));
-        }
-    }
+/// A candidate blend of one pixel by one silhouette edge.
+#[derive(Clone, Copy)]
+struct Cand {
+    target: u32,
+    d: f64,
+    seg: u32,
+    lambda: f64,
+    interior: bool,
+    /// What the blend moves toward: `OUTER` (the edge triangle at `q`), else the triangle
+    /// behind an inner pixel (`NO_TRIANGLE` for the background).
+    source: u32,
 }
 
-/// The unit direction from `q` to the pixel centre `p` (the edge's outward normal when `p` is
-/// on the edge): the direction in which `d` grows.
-fn away(
-    frame: &Frame,
-    seg_a: u32,
-    seg_b: u32,
-    third: u32,
-    p: &Vector2<f64>,
-    q: &Vector2<f64>,
-) -> Vector2<f64> {
-    let d = p - q;
-    let n = d.norm();
-    if n > 1e-12 {
-        return d / n;
-    }
+const OUTER: u32 = u32::MAX - 1;
+
+/// The band's half width (pixels).
+const HALF: f64 = 0.5;
+
+/// Coverage weight of a blend at distance `d` from the edge: `1 - smoothstep(d + 1/2)`, and its
+/// derivative in `d`.
+fn weight(d: f64) -> (f64, f64) {
+    let v = d + HALF;
+    (1.0 - v * v * (3.0 - 2.0 * v), -6.0 * v * (1.0 - v))
+}
+
+/// Outward unit normal of the edge `[a, b]` in the image (away from the third vertex).
+fn outward(frame: &Frame, seg_a: u32, seg_b: u32, third: u32) -> Vector2<f64> {
     let (a, b) = (frame.proj[seg_a as usize], frame.proj[seg_b as usize]);
     let e = b - a;
     let mut u = Vector2::new(e.y, -e.x);
@@ -146,6 +113,91 @@ fn away(
         u = -u;
     }
     u.try_normalize(0.0).unwrap_or_else(Vector2::zeros)
+}
+
+/// Candidate blends of one silhouette edge.
+fn band(frame: &Frame, triangles: &[[u32; 3]], seg: &Segment, s: u32, out: &mut Vec<Cand>) {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let (a, b) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
+    let (za, zb) = (frame.cam[seg.a as usize].z, frame.cam[seg.b as usize].z);
+    let x0 = (a.x.min(b.x) - HALF).ceil().max(0.0);
+    let x1 = (a.x.max(b.x) + HALF).floor().min(w as f64 - 1.0);
+    let y0 = (a.y.min(b.y) - HALF).ceil().max(0.0);
+    let y1 = (a.y.max(b.y) + HALF).floor().min(h as f64 - 1.0);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
+    // The front surface next to the edge: the triangle itself and the fans of its end vertices.
+    let front = |id: u32| {
+        id == seg.tri
+            || triangles[id as usize]
+                .iter()
+                .any(|&v| v == seg.a || v == seg.b)
+    };
+    let n_out = outward(frame, seg.a, seg.b, seg.third);
+    for y in y0 as usize..=y1 as usize {
+        for x in x0 as usize..=x1 as usize {
+            let p = Vector2::new(x as f64, y as f64);
+            let (lambda, interior, d) = nearest(&p, &a, &b);
+            if d >= HALF {
+                continue;
+            }
+            let i = y * w + x;
+            let id = frame.tri_id[i];
+            // Perspective-correct depth of q: 1/z is linear along the projected edge.
+            let zq = 1.0 / ((1.0 - lambda) / za + lambda / zb);
+            let source = if id == NO_TRIANGLE {
+                OUTER
+            } else if !front(id) {
+                if frame.depth[i] <= zq {
+                    continue;
+                }
+                OUTER
+            } else {
+                // An inner pixel: what lies behind the front triangle here is what the pixel a
+                // pixel across the edge shows.
+                let q = a + (b - a) * lambda;
+                let dir = if d > 1e-9 { (q - p) / d } else { n_out };
+                let c = q + dir;
+                let (cx, cy) = (c.x.round(), c.y.round());
+                if cx < 0.0 || cy < 0.0 || cx > w as f64 - 1.0 || cy > h as f64 - 1.0 {
+                    NO_TRIANGLE
+                } else {
+                    let j = cy as usize * w + cx as usize;
+                    let across = frame.tri_id[j];
+                    if across == NO_TRIANGLE {
+                        NO_TRIANGLE
+                    } else if front(across) || frame.depth[j] <= zq {
+                        continue;
+                    } else {
+                        across
+                    }
+                }
+            };
+            out.push(Cand {
+                target: i as u32,
+                d,
+                seg: s,
+                lambda,
+                interior,
+                source,
+            });
+        }
+    }
+}
+
+/// The unit direction from `q` to the pixel centre `p`: the direction in which `d` grows
+/// (the outward normal, or the inward one for an inner pixel, when `p` is on the edge).
+fn away(n_out: Vector2<f64>, inner: bool, p: &Vector2<f64>, q: &Vector2<f64>) -> Vector2<f64> {
+    let d = p - q;
+    let n = d.norm();
+    if n > 1e-12 {
+        d / n
+    } else if inner {
+        -n_out
+    } else {
+        n_out
+    }
 }
 
 /// All blends of a frame, sorted by target pixel, and the rectangle of their targets.
@@ -178,7 +230,7 @@ pub(crate) fn find_edges(
                 && frame.proj[s.b as usize].iter().all(|v| v.is_finite())
         })
         .collect();
-    let mut cands: Vec<(u32, f64, u32, f64, bool)> = segments
+    let mut cands: Vec<Cand> = segments
         .par_iter()
         .enumerate()
         .fold(Vec::new, |mut out, (s, seg)| {
@@ -189,14 +241,14 @@ pub(crate) fn find_edges(
         .collect();
     // Per pixel the nearest edge (ties: the lower edge index, for determinism).
     cands.par_sort_unstable_by(|x, y| {
-        (x.0, x.1, x.2)
-            .partial_cmp(&(y.0, y.1, y.2))
+        (x.target, x.d, x.seg)
+            .partial_cmp(&(y.target, y.d, y.seg))
             .unwrap_or(std::cmp::Ordering::Equal)
     });
-    cands.dedup_by_key(|c| c.0);
+    cands.dedup_by_key(|c| c.target);
     let mut rect: Option<PixelRect> = None;
     for c in &cands {
-        let (x, y) = (c.0 as usize % w, c.0 as usize / w);
+        let (x, y) = (c.target as usize % w, c.target as usize / w);
         let r = PixelRect {
             x0: x,
             x1: x,
@@ -207,37 +259,63 @@ pub(crate) fn find_edges(
     }
     let items = cands
         .par_iter()
-        .map(|&(target, d, s, lambda, interior)| {
-            let seg = &segments[s as usize];
-            let t = target as usize;
+        .map(|c| {
+            let seg = &segments[c.seg as usize];
+            let t = c.target as usize;
             let p = Vector2::new((t % w) as f64, (t / w) as f64);
             let (pa, pb) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
-            let q = pa + (pb - pa) * lambda;
-            let u = away(frame, seg.a, seg.b, seg.third, &p, &q);
+            let q = pa + (pb - pa) * c.lambda;
+            let inner = c.source != OUTER;
+            let u = away(outward(frame, seg.a, seg.b, seg.third), inner, &p, &q);
             // d = |p - q| with q nearest: by the envelope theorem dd = -u . ((1 - l) da + l db).
-            // beta = 1 - 3 d^2 + 2 d^3 is flat at both ends of the band, so the image is also
-            // differentiable where a pixel centre crosses the edge or leaves the band.
-            let dbeta_dd = -6.0 * d * (1.0 - d);
+            // The weight is flat where the band ends, so the image is also differentiable where
+            // a pixel centre leaves the band; at d = 0 both sides blend half and half.
+            let (beta, dbeta_dd) = weight(c.d);
             let ja = projection_jacobian(camera, &frame.cam[seg.a as usize]);
             let jb = projection_jacobian(camera, &frame.cam[seg.b as usize]);
-            let c_source = local_ray(
-                frame,
-                camera,
-                scene,
-                seg.tri as usize,
-                ray(camera, q.x, q.y),
-                false,
-            )
-            .colour;
+            let (source_tri, c_source) = match c.source {
+                OUTER => (
+                    seg.tri,
+                    local_ray(
+                        frame,
+                        camera,
+                        scene,
+                        seg.tri as usize,
+                        ray(camera, q.x, q.y),
+                        false,
+                    )
+                    .colour,
+                ),
+                NO_TRIANGLE => (
+                    NO_TRIANGLE,
+                    match scene.background {
+                        Background::Colour(c) => *c,
+                        Background::Image(img) => img.pixels[t],
+                    },
+                ),
+                b => (
+                    b,
+                    local_ray(
+                        frame,
+                        camera,
+                        scene,
+                        b as usize,
+                        ray(camera, p.x, p.y),
+                        false,
+                    )
+                    .colour,
+                ),
+            };
             AaItem {
-                target,
-                source_tri: seg.tri,
+                target: c.target,
+                source_tri,
+                at_pixel: inner,
                 edge: [seg.a, seg.b],
-                lambda,
-                interior,
-                beta: 1.0 - d * d * (3.0 - 2.0 * d),
-                dbeta_da: ja.transpose() * (u * (-dbeta_dd * (1.0 - lambda))),
-                dbeta_db: jb.transpose() * (u * (-dbeta_dd * lambda)),
+                lambda: c.lambda,
+                interior: c.interior,
+                beta,
+                dbeta_da: ja.transpose() * (u * (-dbeta_dd * (1.0 - c.lambda))),
+                dbeta_db: jb.transpose() * (u * (-dbeta_dd * c.lambda)),
                 c_target: image.pixels[t],
                 c_source,
             }
@@ -246,8 +324,12 @@ pub(crate) fn find_edges(
     (items, rect)
 }
 
-/// The nearest edge point of a blend, in pixels.
+/// Where a blend's source is shaded, in pixels: the nearest edge point, or the target pixel.
 pub(crate) fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
+    if it.at_pixel {
+        let (w, t) = (frame.width as usize, it.target as usize);
+        return Vector2::new((t % w) as f64, (t / w) as f64);
+    }
     let (pa, pb) = (
         frame.proj[it.edge[0] as usize],
         frame.proj[it.edge[1] as usize],
@@ -263,6 +345,9 @@ pub(crate) fn source_point_jacobians(
     it: &AaItem,
     l: &Local,
 ) -> [Matrix3<f64>; 2] {
+    if it.at_pixel {
+        return [Matrix3::zeros(); 2];
+    }
     let w = frame.width as usize;
     let t = it.target as usize;
     let p = Vector2::new((t % w) as f64, (t / w) as f64);

@@ -137,7 +137,7 @@ impl Reach {
             || items.iter().any(|it| {
                 self.moves[it.edge[0] as usize]
                     || self.moves[it.edge[1] as usize]
-                    || self.tri[it.source_tri as usize]
+                    || (it.source_tri != NO_TRIANGLE && self.tri[it.source_tri as usize])
             })
     }
 }
@@ -365,8 +365,17 @@ pub(crate) fn tangents_into(
                     }
                     sources.clear();
                     for item in mine {
-                        // Blends show the source triangle at the nearest edge point
-                        // (antialias.rs).
+                        // Blends show the source triangle at the nearest edge point or at the
+                        // pixel, or the background (antialias.rs).
+                        if item.source_tri == NO_TRIANGLE {
+                            sources.push(Source {
+                                item: *item,
+                                local: None,
+                                jac: None,
+                                dq: [nalgebra::Matrix3::zeros(); 2],
+                            });
+                            continue;
+                        }
                         let q = source_point(frame, item);
                         let l = local_ray(
                             frame,

@@ -203,7 +203,7 @@ pub(crate) fn vjp(
                 let b = frame.aa.partition_point(|it| (it.target as usize) < y1 * w);
                 for it in &frame.aa[a..b] {
                     let g = adjoint[it.target as usize].map(|v| v * it.beta);
-                    if g == [0.0; 3] {
+                    if g == [0.0; 3] || it.source_tri == NO_TRIANGLE {
                         continue;
                     }
                     let q = source_point(frame, it);

@@ -305,6 +305,69 @@ fn edge_bands_are_differentiable_at_coarse_steps() {
     }
 }
 
+/// The edge band straddles silhouettes: a pixel centre on a straight edge over a flat
+/// background is half covered, and a flat-coloured triangle's rendered area (the sum of its
+/// coverage) matches its true area, so silhouettes are not dilated.
+#[test]
+fn edge_band_coverage_is_unbiased() {
+    let cam = camera(160, 120, 100.0);
+    let z = 1.0;
+    // One edge runs vertically through the pixel centres of column 80; the others are generic.
+    let px = [[80.0, 10.0], [150.37, 63.21], [80.0, 110.0]];
+    let positions: Vec<Vector3<f64>> = px
+        .iter()
+        .map(|p| {
+            Vector3::new(
+                (p[0] - cam.cx) / cam.fx * z,
+                (p[1] - cam.cy) / cam.fy * z,
+                z,
+            )
+        })
+        .collect();
+    let mesh = TriangleMesh {
+        positions,
+        triangles: vec![[0, 1, 2]],
+        uvs: None,
+    };
+    let (fg, bg) = (0.8, 0.2);
+    let setup = Setup::new(
+        mesh,
+        Albedo::PerVertex(vec![[fg; 3]; 3]),
+        ShLighting::uniform([1.0; 3]),
+        Background::Colour([bg; 3]),
+    );
+    let options = RenderOptions {
+        cull_back_faces: false,
+        ..Default::default()
+    };
+    let renderer = Renderer::new(cam, options);
+    let render = renderer.render(&setup.scene()).unwrap();
+    let cover = |x: u32, y: u32| (render.image.get(x, y)[0] - bg) / (fg - bg);
+    for y in 20..=100 {
+        let c = cover(80, y);
+        assert!(
+            (c - 0.5).abs() < 1e-9,
+            "pixel (80, {y}) on the edge: coverage {c}"
+        );
+    }
+    let mut area = 0.0;
+    for y in 0..120 {
+        for x in 0..160 {
+            area += cover(x, y);
+        }
+    }
+    let (a, b, c) = (px[0], px[1], px[2]);
+    let want = 0.5 * ((b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])).abs();
+    let len = |p: [f64; 2], q: [f64; 2]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+    let perimeter = len(a, b) + len(b, c) + len(c, a);
+    let per_length = (area - want) / perimeter;
+    eprintln!("area {area:.4} px^2, true {want:.4}, bias {per_length:.2e} px^2 per px of edge");
+    assert!(
+        per_length.abs() < 1e-2,
+        "area {area} vs {want}: {per_length} px^2 per px of edge"
+    );
+}
+
 #[test]
 fn vertex_tangents_of_textured_surface_match_central_differences() {
     let setup = bumpy_setup(true);
