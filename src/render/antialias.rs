@@ -87,20 +87,23 @@ struct Cand {
     seg: u32,
     lambda: f64,
     interior: bool,
-    /// What the blend moves toward: `OUTER` (the edge triangle at `q`), else the triangle
-    /// behind an inner pixel (`NO_TRIANGLE` for the background).
+    /// What the blend moves toward: the edge triangle at `q` from a pixel seeing the background
+    /// (`OUTER`) or a surface (`OCCLUDED`), or from an inner pixel the background
+    /// (`NO_TRIANGLE`).
     source: u32,
 }
 
 const OUTER: u32 = u32::MAX - 1;
+const OCCLUDED: u32 = u32::MAX - 2;
 
 /// The band's half width (pixels).
 const HALF: f64 = 0.5;
 
-/// Coverage weight of a blend at distance `d` from the edge: `1 - smoothstep(d + 1/2)`, and its
-/// derivative in `d`.
-fn weight(d: f64) -> (f64, f64) {
-    let v = d + HALF;
+/// Weight of a blend at distance `d` from the edge, and its derivative in `d`: over the
+/// background the coverage `1 - smoothstep(d + 1/2)` of a band straddling the edge; over a
+/// surface `1 - smoothstep(d)`, a band of width 1 outside the edge.
+fn weight(d: f64, source: u32) -> (f64, f64) {
+    let v = if source == OCCLUDED { d } else { d + HALF };
     (1.0 - v * v * (3.0 - 2.0 * v), -6.0 * v * (1.0 - v))
 }
 
@@ -120,10 +123,10 @@ fn band(frame: &Frame, triangles: &[[u32; 3]], seg: &Segment, s: u32, out: &mut 
     let (w, h) = (frame.width as usize, frame.height as usize);
     let (a, b) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
     let (za, zb) = (frame.cam[seg.a as usize].z, frame.cam[seg.b as usize].z);
-    let x0 = (a.x.min(b.x) - HALF).ceil().max(0.0);
-    let x1 = (a.x.max(b.x) + HALF).floor().min(w as f64 - 1.0);
-    let y0 = (a.y.min(b.y) - HALF).ceil().max(0.0);
-    let y1 = (a.y.max(b.y) + HALF).floor().min(h as f64 - 1.0);
+    let x0 = (a.x.min(b.x) - 1.0).ceil().max(0.0);
+    let x1 = (a.x.max(b.x) + 1.0).floor().min(w as f64 - 1.0);
+    let y0 = (a.y.min(b.y) - 1.0).ceil().max(0.0);
+    let y1 = (a.y.max(b.y) + 1.0).floor().min(h as f64 - 1.0);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -139,7 +142,7 @@ fn band(frame: &Frame, triangles: &[[u32; 3]], seg: &Segment, s: u32, out: &mut 
         for x in x0 as usize..=x1 as usize {
             let p = Vector2::new(x as f64, y as f64);
             let (lambda, interior, d) = nearest(&p, &a, &b);
-            if d >= HALF {
+            if d >= 1.0 {
                 continue;
             }
             let i = y * w + x;
@@ -147,15 +150,22 @@ fn band(frame: &Frame, triangles: &[[u32; 3]], seg: &Segment, s: u32, out: &mut 
             // Perspective-correct depth of q: 1/z is linear along the projected edge.
             let zq = 1.0 / ((1.0 - lambda) / za + lambda / zb);
             let source = if id == NO_TRIANGLE {
+                if d >= HALF {
+                    continue;
+                }
                 OUTER
             } else if !front(id) {
                 if frame.depth[i] <= zq {
                     continue;
                 }
-                OUTER
+                OCCLUDED
             } else {
+                if d >= HALF {
+                    continue;
+                }
                 // An inner pixel: what lies behind the front triangle here is what the pixel a
-                // pixel across the edge shows.
+                // pixel across the edge shows. Only the background is blended in: the triangle
+                // shown across switches as the edge moves, and with it its extended shading.
                 let q = a + (b - a) * lambda;
                 let dir = if d > 1e-9 { (q - p) / d } else { n_out };
                 let c = q + dir;
@@ -164,14 +174,10 @@ fn band(frame: &Frame, triangles: &[[u32; 3]], seg: &Segment, s: u32, out: &mut 
                     NO_TRIANGLE
                 } else {
                     let j = cy as usize * w + cx as usize;
-                    let across = frame.tri_id[j];
-                    if across == NO_TRIANGLE {
-                        NO_TRIANGLE
-                    } else if front(across) || frame.depth[j] <= zq {
+                    if frame.tri_id[j] != NO_TRIANGLE {
                         continue;
-                    } else {
-                        across
                     }
+                    NO_TRIANGLE
                 }
             };
             out.push(Cand {
@@ -265,46 +271,30 @@ pub(crate) fn find_edges(
             let p = Vector2::new((t % w) as f64, (t / w) as f64);
             let (pa, pb) = (frame.proj[seg.a as usize], frame.proj[seg.b as usize]);
             let q = pa + (pb - pa) * c.lambda;
-            let inner = c.source != OUTER;
+            let inner = c.source == NO_TRIANGLE;
             let u = away(outward(frame, seg.a, seg.b, seg.third), inner, &p, &q);
             // d = |p - q| with q nearest: by the envelope theorem dd = -u . ((1 - l) da + l db).
             // The weight is flat where the band ends, so the image is also differentiable where
             // a pixel centre leaves the band; at d = 0 both sides blend half and half.
-            let (beta, dbeta_dd) = weight(c.d);
+            let (beta, dbeta_dd) = weight(c.d, c.source);
             let ja = projection_jacobian(camera, &frame.cam[seg.a as usize]);
             let jb = projection_jacobian(camera, &frame.cam[seg.b as usize]);
-            let (source_tri, c_source) = match c.source {
-                OUTER => (
-                    seg.tri,
-                    local_ray(
-                        frame,
-                        camera,
-                        scene,
-                        seg.tri as usize,
-                        ray(camera, q.x, q.y),
-                        false,
-                    )
-                    .colour,
-                ),
-                NO_TRIANGLE => (
-                    NO_TRIANGLE,
-                    match scene.background {
-                        Background::Colour(c) => *c,
-                        Background::Image(img) => img.pixels[t],
-                    },
-                ),
-                b => (
-                    b,
-                    local_ray(
-                        frame,
-                        camera,
-                        scene,
-                        b as usize,
-                        ray(camera, p.x, p.y),
-                        false,
-                    )
-                    .colour,
-                ),
+            let (source_tri, c_source) = if inner {
+                let bg = match scene.background {
+                    Background::Colour(c) => *c,
+                    Background::Image(img) => img.pixels[t],
+                };
+                (NO_TRIANGLE, bg)
+            } else {
+                let l = local_ray(
+                    frame,
+                    camera,
+                    scene,
+                    seg.tri as usize,
+                    ray(camera, q.x, q.y),
+                    false,
+                );
+                (seg.tri, l.colour)
             };
             AaItem {
                 target: c.target,
