@@ -1,13 +1,14 @@
-//! Analytic antialiasing of silhouette and self-occlusion edges by a one-pixel band straddling
-//! them, in the manner of DEODR's edge overdraw but with a Euclidean distance `d` to the edge
-//! segment and a coverage `cov(s) = 1 - smoothstep(s + 1/2)` of the signed distance `s` (> 0
-//! outside). A pixel centre outside the edge (`0 <= d < 1/2`, seeing a surface behind it) is
-//! blended toward the front triangle's shading at the nearest edge point with weight `cov(d)`;
-//! one inside (`d < 1/2`, seeing the front surface) toward the colour behind the front triangle
-//! at the pixel (the background, or the triangle shown across the edge, shaded through the
-//! pixel's ray) with weight `1 - cov(-d) = cov(d)`. Both sides give half and half at `d = 0`, so
-//! the image is continuous, and the silhouette's area is not biased. Over all silhouette edges
-//! the nearest one wins. docs/conventions.md, "Rendering", states the rule.
+//! Analytic antialiasing of silhouette and self-occlusion edges by bands around them, in the
+//! manner of DEODR's edge overdraw but with a Euclidean distance `d` to the edge segment. Over
+//! the background the band straddles the edge with coverage `1 - smoothstep(s + 1/2)` of the
+//! signed distance `s` (> 0 outside): a pixel centre outside (`d < 1/2`) is blended toward the
+//! front triangle's shading at the nearest edge point `q`, one inside toward the background at
+//! the pixel, both with weight `1 - smoothstep(d + 1/2)`, half and half on the edge, so
+//! silhouettes are not dilated. Over a surface behind the edge (self-occlusion) only the
+//! outside is blended, toward the front triangle at `q` with weight `1 - smoothstep(d)` over
+//! `d < 1`. Over all silhouette edges the nearest one wins. The image is continuous in the
+//! vertices (also where consecutive edges meet, since they share the vertex and its shading).
+//! docs/conventions.md, "Rendering", states the rule.
 
 use facesolve_calib::PinholeCamera;
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};
@@ -20,15 +21,13 @@ use super::{Background, RgbImage, Scene};
 
 /// One blend: `image[target] += beta * (c_source - c_target)`, with `c_target` the unblended
 /// colour and `c_source` the front triangle's shading at `q` (outer pixels), or the colour
-/// behind the front triangle at the pixel (inner pixels).
+/// behind the front triangle at the pixel, the background (inner pixels).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct AaItem {
     pub target: u32,
     /// The triangle shading `c_source`: the front triangle owning the silhouette edge (outer
-    /// pixels), the triangle behind it (inner pixels), or `NO_TRIANGLE` for the background.
+    /// pixels), or `NO_TRIANGLE` for the background (inner pixels).
     pub source_tri: u32,
-    /// `c_source` is shaded through the target pixel's own ray (inner pixels), not through `q`.
-    pub at_pixel: bool,
     /// Vertices `a`, `b` of the silhouette edge.
     pub edge: [u32; 2],
     /// Position of the nearest edge point `q = a + lambda (b - a)` (pixels), `lambda` in [0, 1].
@@ -299,7 +298,6 @@ pub(crate) fn find_edges(
             AaItem {
                 target: c.target,
                 source_tri,
-                at_pixel: inner,
                 edge: [seg.a, seg.b],
                 lambda: c.lambda,
                 interior: c.interior,
@@ -314,12 +312,8 @@ pub(crate) fn find_edges(
     (items, rect)
 }
 
-/// Where a blend's source is shaded, in pixels: the nearest edge point, or the target pixel.
+/// The nearest edge point of a blend with a triangle source, in pixels.
 pub(crate) fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
-    if it.at_pixel {
-        let (w, t) = (frame.width as usize, it.target as usize);
-        return Vector2::new((t % w) as f64, (t / w) as f64);
-    }
     let (pa, pb) = (
         frame.proj[it.edge[0] as usize],
         frame.proj[it.edge[1] as usize],
@@ -335,9 +329,6 @@ pub(crate) fn source_point_jacobians(
     it: &AaItem,
     l: &Local,
 ) -> [Matrix3<f64>; 2] {
-    if it.at_pixel {
-        return [Matrix3::zeros(); 2];
-    }
     let w = frame.width as usize;
     let t = it.target as usize;
     let p = Vector2::new((t % w) as f64, (t / w) as f64);
