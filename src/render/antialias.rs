@@ -11,7 +11,7 @@
 //! docs/conventions.md, "Rendering", states the rule.
 
 use facesolve_calib::PinholeCamera;
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::geometry::{Frame, PixelRect, ray};
@@ -40,19 +40,6 @@ pub(crate) struct AaItem {
     pub dbeta_db: Vector3<f64>,
     pub c_target: [f64; 3],
     pub c_source: [f64; 3],
-}
-
-/// d (pixel) / d (camera-frame point).
-fn projection_jacobian(camera: &PinholeCamera, p: &Vector3<f64>) -> Matrix2x3<f64> {
-    let iz = 1.0 / p.z;
-    Matrix2x3::new(
-        camera.fx * iz,
-        0.0,
-        -camera.fx * p.x * iz * iz,
-        0.0,
-        camera.fy * iz,
-        -camera.fy * p.y * iz * iz,
-    )
 }
 
 /// A silhouette edge of a drawn triangle, in pixels.
@@ -276,8 +263,8 @@ pub(crate) fn find_edges(
             // The weight is flat where the band ends, so the image is also differentiable where
             // a pixel centre leaves the band; at d = 0 both sides blend half and half.
             let (beta, dbeta_dd) = weight(c.d, c.source);
-            let ja = projection_jacobian(camera, &frame.cam[seg.a as usize]);
-            let jb = projection_jacobian(camera, &frame.cam[seg.b as usize]);
+            let ja = camera.project_jacobian(&frame.cam[seg.a as usize]);
+            let jb = camera.project_jacobian(&frame.cam[seg.b as usize]);
             let (source_tri, c_source) = if inner {
                 let bg = match scene.background {
                     Background::Colour(c) => *c,
@@ -365,8 +352,8 @@ pub(crate) fn source_point_jacobians(
             dc_dq[(ch, 1)] += l.k_b[ch][i] * dby;
         }
     }
-    let ja = projection_jacobian(camera, &frame.cam[it.edge[0] as usize]);
-    let jb = projection_jacobian(camera, &frame.cam[it.edge[1] as usize]);
+    let ja = camera.project_jacobian(&frame.cam[it.edge[0] as usize]);
+    let jb = camera.project_jacobian(&frame.cam[it.edge[1] as usize]);
     [dc_dq * dqa * ja, dc_dq * dqb * jb]
 }
 
