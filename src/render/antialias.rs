@@ -300,12 +300,31 @@ pub(crate) fn find_edges(
 }
 
 /// The nearest edge point of a blend with a triangle source, in pixels.
-pub(crate) fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
+fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
     let (pa, pb) = (
         frame.proj[it.edge[0] as usize],
         frame.proj[it.edge[1] as usize],
     );
     pa + (pb - pa) * it.lambda
+}
+
+/// The source triangle's shading, with derivatives, at the blend's nearest edge point: what
+/// forward and reverse mode differentiate `c_source` through. Not for background sources.
+pub(crate) fn source_shading(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    scene: &Scene,
+    it: &AaItem,
+) -> Local {
+    let q = source_point(frame, it);
+    local_ray(
+        frame,
+        camera,
+        scene,
+        it.source_tri as usize,
+        ray(camera, q.x, q.y),
+        true,
+    )
 }
 
 /// d c_source / d (camera-frame positions of edge vertices a and b) through the motion of the

@@ -7,12 +7,11 @@ use std::collections::HashMap;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::antialias::{AaItem, source_point, source_point_jacobians};
-use super::geometry::ray;
+use super::antialias::{AaItem, source_point_jacobians, source_shading};
 use super::geometry::{Frame, normal_tangents};
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local, local_ray};
+use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local};
 use super::sparse::{Span, SparseImage};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
@@ -376,15 +375,7 @@ pub(crate) fn tangents_into(
                             });
                             continue;
                         }
-                        let q = source_point(frame, item);
-                        let l = local_ray(
-                            frame,
-                            camera,
-                            scene,
-                            item.source_tri as usize,
-                            ray(camera, q.x, q.y),
-                            true,
-                        );
+                        let l = source_shading(frame, camera, scene, item);
                         let dq = source_point_jacobians(frame, camera, item, &l);
                         let jac = (nv > 0).then(|| jacobian(&l));
                         sources.push(Source {

@@ -5,11 +5,11 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::antialias::{source_point, source_point_jacobians};
-use super::geometry::{normal_adjoint, ray};
+use super::antialias::{source_point_jacobians, source_shading};
+use super::geometry::normal_adjoint;
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
 use super::sh::SH_COUNT;
-use super::shading::{Local, TRI_INPUTS, local, local_ray};
+use super::shading::{Local, TRI_INPUTS, local};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
 #[derive(Clone, Debug)]
@@ -206,15 +206,7 @@ pub(crate) fn vjp(
                     if g == [0.0; 3] || it.source_tri == NO_TRIANGLE {
                         continue;
                     }
-                    let q = source_point(frame, it);
-                    let l = local_ray(
-                        frame,
-                        camera,
-                        scene,
-                        it.source_tri as usize,
-                        ray(camera, q.x, q.y),
-                        true,
-                    );
+                    let l = source_shading(frame, camera, scene, it);
                     add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
                     let [ja, jb] = source_point_jacobians(frame, camera, it, &l);
                     let gv = Vector3::from(g);
