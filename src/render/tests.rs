@@ -208,18 +208,23 @@ fn vertex_tangents(mesh: &TriangleMesh) -> VertexTangents {
     VertexTangents { names, tangents }
 }
 
+/// Blends whose target pixel shows a surface (self-occlusion), not the background.
+fn occlusion_blends(render: &Render) -> usize {
+    let ids = &render.frame.tri_id;
+    render
+        .frame
+        .aa
+        .iter()
+        .filter(|it| ids[it.target as usize] != raster::NO_TRIANGLE)
+        .count()
+}
+
 #[test]
 fn vertex_tangents_match_central_differences() {
     let setup = bumpy_setup(false);
     let renderer = Renderer::new(camera(160, 120, 220.0), RenderOptions::default());
     let render = renderer.render(&setup.scene()).unwrap();
-    let ids = &render.frame.tri_id;
-    let occlusion = render
-        .frame
-        .aa
-        .iter()
-        .filter(|it| ids[it.target as usize] != raster::NO_TRIANGLE)
-        .count();
+    let occlusion = occlusion_blends(&render);
     assert!(
         occlusion > 10,
         "the test scene must have self-occlusion blends, has {occlusion} of {}",
@@ -281,13 +286,7 @@ fn edge_bands_are_differentiable_at_coarse_steps() {
     );
     let renderer = Renderer::new(camera(160, 120, 220.0), RenderOptions::default());
     let render = renderer.render(&setup.scene()).unwrap();
-    let ids = &render.frame.tri_id;
-    let occlusion = render
-        .frame
-        .aa
-        .iter()
-        .filter(|it| ids[it.target as usize] != raster::NO_TRIANGLE)
-        .count();
+    let occlusion = occlusion_blends(&render);
     assert!(occlusion > 10, "needs occlusion blends, has {occlusion}");
     let vt = vertex_tangents(&setup.mesh);
     let params = ParameterSet {
