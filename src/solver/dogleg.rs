@@ -199,9 +199,11 @@ pub(crate) fn solve(
         };
 
     if n == 0 {
-        summary.iterations.push(record(
-            0, cost, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, true, start, start,
-        ));
+        push_iteration(
+            &mut summary,
+            options,
+            record(0, cost, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, true, start, start),
+        );
         finish(
             &mut summary,
             &lin.timers,
@@ -231,7 +233,6 @@ pub(crate) fn solve(
     summary.iterations.push(record(
         0, cost, 0.0, gmax, gnorm, 0.0, 0.0, radius, true, start, start,
     ));
-    log_iteration(options, summary.iterations.last().unwrap());
     if gmax <= options.gradient_tolerance {
         finish(
             &mut summary,
@@ -286,20 +287,23 @@ pub(crate) fn solve(
 
         let x_norm = norm(&free_values(&layout, &x));
         if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance) {
-            summary.iterations.push(record(
-                iteration,
-                cost,
-                0.0,
-                f64::NAN,
-                f64::NAN,
-                step_norm,
-                0.0,
-                radius,
-                false,
-                it_start,
-                start,
-            ));
-            log_iteration(options, summary.iterations.last().unwrap());
+            push_iteration(
+                &mut summary,
+                options,
+                record(
+                    iteration,
+                    cost,
+                    0.0,
+                    f64::NAN,
+                    f64::NAN,
+                    step_norm,
+                    0.0,
+                    radius,
+                    false,
+                    it_start,
+                    start,
+                ),
+            );
             outcome = Some((
                 TerminationType::Convergence,
                 format!(
@@ -372,20 +376,23 @@ pub(crate) fn solve(
             // point: a converged solve needs no last Jacobian and linear solve.
             if cost_change.abs() <= options.function_tolerance * old_cost {
                 cost = candidate_cost.expect("an accepted step was evaluated");
-                summary.iterations.push(record(
-                    iteration,
-                    cost,
-                    cost_change,
-                    f64::NAN,
-                    f64::NAN,
-                    step_norm,
-                    ratio,
-                    radius,
-                    true,
-                    it_start,
-                    start,
-                ));
-                log_iteration(options, summary.iterations.last().unwrap());
+                push_iteration(
+                    &mut summary,
+                    options,
+                    record(
+                        iteration,
+                        cost,
+                        cost_change,
+                        f64::NAN,
+                        f64::NAN,
+                        step_norm,
+                        ratio,
+                        radius,
+                        true,
+                        it_start,
+                        start,
+                    ),
+                );
                 outcome = Some((
                     TerminationType::Convergence,
                     format!(
@@ -420,20 +427,23 @@ pub(crate) fn solve(
                 }
             };
             let (gmax, gnorm) = lin.projected_gradient_norms(&x, &model.gradient);
-            summary.iterations.push(record(
-                iteration,
-                cost,
-                cost_change,
-                gmax,
-                gnorm,
-                step_norm,
-                ratio,
-                radius,
-                true,
-                it_start,
-                start,
-            ));
-            log_iteration(options, summary.iterations.last().unwrap());
+            push_iteration(
+                &mut summary,
+                options,
+                record(
+                    iteration,
+                    cost,
+                    cost_change,
+                    gmax,
+                    gnorm,
+                    step_norm,
+                    ratio,
+                    radius,
+                    true,
+                    it_start,
+                    start,
+                ),
+            );
             if gmax <= options.gradient_tolerance {
                 outcome = Some((
                     TerminationType::Convergence,
@@ -448,10 +458,14 @@ pub(crate) fn solve(
             radius *= 0.5;
             summary.num_unsuccessful_steps += 1;
             let (gmax, gnorm) = lin.projected_gradient_norms(&x, &model.gradient);
-            summary.iterations.push(record(
-                iteration, cost, 0.0, gmax, gnorm, step_norm, ratio, radius, false, it_start, start,
-            ));
-            log_iteration(options, summary.iterations.last().unwrap());
+            push_iteration(
+                &mut summary,
+                options,
+                record(
+                    iteration, cost, 0.0, gmax, gnorm, step_norm, ratio, radius, false, it_start,
+                    start,
+                ),
+            );
             if radius < options.min_trust_region_radius {
                 outcome = Some((
                     TerminationType::Convergence,
@@ -523,6 +537,12 @@ fn record(
         iteration_time: it_start.elapsed(),
         cumulative_time: start.elapsed(),
     }
+}
+
+/// Logs an iteration at the verbosity the options ask for and records it in the summary.
+fn push_iteration(summary: &mut Summary, options: &SolverOptions, it: IterationSummary) {
+    log_iteration(options, &it);
+    summary.iterations.push(it);
 }
 
 fn log_iteration(options: &SolverOptions, it: &IterationSummary) {
