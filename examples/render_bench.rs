@@ -43,6 +43,10 @@ struct Args {
     /// process's peak RSS: the memory figure, without the timing harness's extra buffers.
     #[arg(long)]
     memory_only: bool,
+    /// Turn the blend across interior edges off (`RenderOptions::smooth_seams`), to measure
+    /// its cost.
+    #[arg(long)]
+    no_smooth_seams: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -238,7 +242,11 @@ fn main() -> anyhow::Result<()> {
         lighting: &lighting,
         background: &background,
     };
-    let renderer = Renderer::new(camera, RenderOptions::default());
+    let options = RenderOptions {
+        smooth_seams: !args.no_smooth_seams,
+        ..Default::default()
+    };
+    let renderer = Renderer::new(camera, options);
     let render = renderer.render(&scene)?;
     let covered = (0..camera.height)
         .flat_map(|y| (0..camera.width).map(move |x| (x, y)))

@@ -16,7 +16,8 @@ use rayon::prelude::*;
 
 use super::geometry::{Frame, PixelRect, ray};
 use super::raster::NO_TRIANGLE;
-use super::shading::{Local, local_ray};
+use super::seams::{Smooth, smooth_colour, smooth_shading};
+use super::shading::Local;
 use super::{Background, RgbImage, Scene};
 
 /// One blend: `image[target] += beta * (c_source - c_target)`, with `c_target` the unblended
@@ -251,7 +252,7 @@ pub(crate) fn find_edges(
     }
     let items = cands
         .par_iter()
-        .map(|c| {
+        .map_init(Vec::new, |scratch, c| {
             let seg = &segments[c.seg as usize];
             let t = c.target as usize;
             let p = Vector2::new((t % w) as f64, (t / w) as f64);
@@ -272,15 +273,9 @@ pub(crate) fn find_edges(
                 };
                 (NO_TRIANGLE, bg)
             } else {
-                let l = local_ray(
-                    frame,
-                    camera,
-                    scene,
-                    seg.tri as usize,
-                    ray(camera, q.x, q.y),
-                    false,
-                );
-                (seg.tri, l.colour)
+                let r = ray(camera, q.x, q.y);
+                let c = smooth_colour(frame, scene, seg.tri as usize, &q, r, scratch);
+                (seg.tri, c)
             };
             AaItem {
                 target: c.target,
@@ -308,32 +303,52 @@ fn source_point(frame: &Frame, it: &AaItem) -> Vector2<f64> {
     pa + (pb - pa) * it.lambda
 }
 
-/// The source triangle's shading, with derivatives, at the blend's nearest edge point: what
-/// forward and reverse mode differentiate `c_source` through. Not for background sources.
+/// The source surface's smoothed shading, with derivatives, at the blend's nearest edge point:
+/// what forward and reverse mode differentiate `c_source` through. Not for background sources.
 pub(crate) fn source_shading(
     frame: &Frame,
     camera: &PinholeCamera,
     scene: &Scene,
     it: &AaItem,
-) -> Local {
+    scratch: &mut Vec<(u32, f64)>,
+    out: &mut Smooth,
+) {
     let q = source_point(frame, it);
-    local_ray(
+    smooth_shading(
         frame,
         camera,
         scene,
         it.source_tri as usize,
-        ray(camera, q.x, q.y),
-        true,
-    )
+        &q,
+        scratch,
+        out,
+    );
+}
+
+/// d colour / d (pixel point) of one triangle's shading `l` through the barycentrics of the ray
+/// through the point: db_i/dq_x = (c_i.x - b_i S.x) / (fx S'), S' = r . S; likewise y.
+fn colour_point_jacobian(frame: &Frame, camera: &PinholeCamera, l: &Local) -> Matrix3x2<f64> {
+    let c = &frame.tri_c[l.tri];
+    let s = c[0] + c[1] + c[2];
+    let mut dc_dq = Matrix3x2::<f64>::zeros();
+    for i in 0..3 {
+        let dbx = (c[i].x - l.b[i] * s.x) * l.inv_s / camera.fx;
+        let dby = (c[i].y - l.b[i] * s.y) * l.inv_s / camera.fy;
+        for ch in 0..3 {
+            dc_dq[(ch, 0)] += l.k_b[ch][i] * dbx;
+            dc_dq[(ch, 1)] += l.k_b[ch][i] * dby;
+        }
+    }
+    dc_dq
 }
 
 /// d c_source / d (camera-frame positions of edge vertices a and b) through the motion of the
-/// nearest point q, with `l` the source triangle's shading at q (with derivatives).
+/// nearest point q, with `sm` the source's smoothed shading at q (with derivatives).
 pub(crate) fn source_point_jacobians(
     frame: &Frame,
     camera: &PinholeCamera,
     it: &AaItem,
-    l: &Local,
+    sm: &Smooth,
 ) -> [Matrix3<f64>; 2] {
     let w = frame.width as usize;
     let t = it.target as usize;
@@ -358,17 +373,15 @@ pub(crate) fn source_point_jacobians(
     } else {
         (Matrix2::zeros(), Matrix2::identity())
     };
-    // d colour / d q through the barycentrics of the ray through q:
-    // db_i/dq_x = (c_i.x - b_i S.x) / (fx S'), S' = r . S; likewise y.
-    let c = &frame.tri_c[l.tri];
-    let s = c[0] + c[1] + c[2];
+    // The point moves every part's shading and, when blended, the weights.
     let mut dc_dq = Matrix3x2::<f64>::zeros();
-    for i in 0..3 {
-        let dbx = (c[i].x - l.b[i] * s.x) * l.inv_s / camera.fx;
-        let dby = (c[i].y - l.b[i] * s.y) * l.inv_s / camera.fy;
-        for ch in 0..3 {
-            dc_dq[(ch, 0)] += l.k_b[ch][i] * dbx;
-            dc_dq[(ch, 1)] += l.k_b[ch][i] * dby;
+    for part in &sm.parts {
+        dc_dq += colour_point_jacobian(frame, camera, &part.local) * part.share;
+        if sm.blended {
+            let dc = Vector3::from(std::array::from_fn(|ch| {
+                part.local.colour[ch] - sm.colour[ch]
+            }));
+            dc_dq += dc * part.dw_dp.transpose();
         }
     }
     let ja = camera.project_jacobian(&frame.cam[it.edge[0] as usize]);

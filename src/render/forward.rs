@@ -4,14 +4,15 @@
 
 use std::collections::HashMap;
 
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::antialias::{AaItem, source_point_jacobians, source_shading};
 use super::geometry::{Frame, normal_tangents};
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
+use super::seams::{Smooth, blended, smooth_shading};
 use super::sh::SH_COUNT;
-use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian, local};
+use super::shading::{Local, PixelJacobian, TRI_INPUTS, contract, jacobian};
 use super::sparse::{Span, SparseImage};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
@@ -102,19 +103,83 @@ fn albedo_keys(l: &Local, albedo: &Albedo, out: &mut Vec<usize>) {
     }
 }
 
+/// A smoothed colour with each part's local Jacobian and triangle-cache slot.
+#[derive(Default)]
+struct Shaded {
+    sm: Smooth,
+    jacs: Vec<PixelJacobian>,
+    slots: Vec<usize>,
+}
+
+impl Shaded {
+    fn prepare(&mut self, cache: &mut TriCache, frame: &Frame, vparams: &[VertexParam]) {
+        self.jacs.clear();
+        self.slots.clear();
+        for part in &self.sm.parts {
+            if !vparams.is_empty() {
+                self.jacs.push(jacobian(&part.local));
+            }
+            self.slots.push(cache.get(frame, vparams, &part.local));
+        }
+    }
+
+    /// Colour tangent along vertex parameter `k`.
+    fn tangent(&self, store: &[TriParam], k: usize, vp: &VertexParam) -> [f64; 3] {
+        let mut v = self.sm.weight_tangent(&vp.dcam);
+        for (i, part) in self.sm.parts.iter().enumerate() {
+            let tp = &store[self.slots[i] + k];
+            if tp.touched {
+                let c = contract(&self.jacs[i], &tp.x);
+                for ch in 0..3 {
+                    v[ch] += part.share * c[ch];
+                }
+            }
+        }
+        v
+    }
+
+    /// Colour tangent along SH coefficient `j` of channel `c`.
+    fn lighting_tangent(&self, j: usize, c: usize) -> f64 {
+        self.sm
+            .parts
+            .iter()
+            .map(|p| p.share * p.local.albedo[c] * p.local.transfer[j])
+            .sum()
+    }
+
+    fn albedo_tangent(&self, albedo: &Albedo, a: &AlbedoParam) -> [f64; 3] {
+        let mut v = [0.0; 3];
+        for p in &self.sm.parts {
+            let b = albedo_base(&p.local, albedo, a);
+            for ch in 0..3 {
+                v[ch] += p.share * b[ch];
+            }
+        }
+        v
+    }
+
+    fn albedo_keys(&self, albedo: &Albedo, out: &mut Vec<usize>) {
+        for p in &self.sm.parts {
+            albedo_keys(&p.local, albedo, out);
+        }
+    }
+}
+
 struct Source {
     item: AaItem,
-    local: Option<Local>,
-    jac: Option<PixelJacobian>,
+    /// `None` for a background source.
+    shaded: Option<Shaded>,
     /// d c_source / d camera-frame edge vertices, through the nearest edge point.
     dq: [nalgebra::Matrix3<f64>; 2],
 }
 
 /// Which pixels a vertex parameter reaches: a triangle is touched when any of its corners
-/// moves or turns its normal; a blend when its edge moves or its source pixel is touched.
+/// moves or turns its normal; a smoothed colour when a triangle around its own is (`fan`); a
+/// blend when its edge moves or a triangle around its source is touched.
 struct Reach {
     moves: Vec<bool>,
     tri: Vec<bool>,
+    fan: Vec<bool>,
 }
 
 impl Reach {
@@ -127,16 +192,30 @@ impl Reach {
             .triangles
             .iter()
             .map(|t| t.iter().any(|&v| moves[v as usize] || turns[v as usize]))
+            .collect::<Vec<bool>>();
+        let near: Vec<bool> = (0..moves.len() as u32)
+            .map(|v| scene.topology.fan(v).iter().any(|&t| tri[t as usize]))
             .collect();
-        Self { moves, tri }
+        let fan = scene
+            .mesh
+            .triangles
+            .iter()
+            .map(|t| t.iter().any(|&v| near[v as usize]))
+            .collect();
+        Self { moves, tri, fan }
     }
 
-    fn pixel(&self, own: u32, items: &[AaItem]) -> bool {
-        (own != NO_TRIANGLE && self.tri[own as usize])
+    fn pixel(&self, own: u32, own_blended: bool, items: &[AaItem]) -> bool {
+        (own != NO_TRIANGLE
+            && if own_blended {
+                self.fan[own as usize]
+            } else {
+                self.tri[own as usize]
+            })
             || items.iter().any(|it| {
                 self.moves[it.edge[0] as usize]
                     || self.moves[it.edge[1] as usize]
-                    || (it.source_tri != NO_TRIANGLE && self.tri[it.source_tri as usize])
+                    || (it.source_tri != NO_TRIANGLE && self.fan[it.source_tri as usize])
             })
     }
 }
@@ -229,6 +308,7 @@ pub(crate) fn tangents_into(
     let nbands = h.div_ceil(BAND_ROWS);
     let aa = &frame.aa;
     let ids = &frame.tri_id;
+    let point = |p: usize| Vector2::new((p % w) as f64, (p / w) as f64);
 
     // Pass 1: how many pixels each band stores for each vertex parameter, and how many pixels
     // it shades at all (what every lighting parameter stores).
@@ -258,14 +338,15 @@ pub(crate) fn tangents_into(
                     continue;
                 }
                 shaded += 1;
-                if mine.is_empty() {
+                let own_blended = id != NO_TRIANGLE && blended(frame, id as usize, &point(p));
+                if mine.is_empty() && !own_blended {
                     if hist[id as usize] == 0 {
                         seen.push(id as usize);
                     }
                     hist[id as usize] += 1;
                 } else {
                     for (c, r) in counts.iter_mut().zip(&reach) {
-                        *c += r.pixel(id, mine) as usize;
+                        *c += r.pixel(id, own_blended, mine) as usize;
                     }
                 }
             }
@@ -345,6 +426,8 @@ pub(crate) fn tangents_into(
             };
             let mut sources: Vec<Source> = Vec::new();
             let mut keys: Vec<usize> = Vec::new();
+            let mut own = Shaded::default();
+            let mut scratch = Vec::new();
             // Blends lie in the touched rectangle, so it holds every pixel with a tangent.
             let (rows, xs) = match frame.touched() {
                 Some(r) => (y0.max(r.y0)..y1.min(r.y1 + 1), r.x0..r.x1 + 1),
@@ -364,43 +447,50 @@ pub(crate) fn tangents_into(
                     }
                     sources.clear();
                     for item in mine {
-                        // Blends show the source triangle at the nearest edge point or at the
-                        // pixel, or the background (antialias.rs).
+                        // Blends show the source surface at the nearest edge point, or the
+                        // background (antialias.rs).
                         if item.source_tri == NO_TRIANGLE {
                             sources.push(Source {
                                 item: *item,
-                                local: None,
-                                jac: None,
+                                shaded: None,
                                 dq: [nalgebra::Matrix3::zeros(); 2],
                             });
                             continue;
                         }
-                        let l = source_shading(frame, camera, scene, item);
-                        let dq = source_point_jacobians(frame, camera, item, &l);
-                        let jac = (nv > 0).then(|| jacobian(&l));
+                        let mut sh = Shaded::default();
+                        source_shading(frame, camera, scene, item, &mut scratch, &mut sh.sm);
+                        let dq = source_point_jacobians(frame, camera, item, &sh.sm);
+                        sh.prepare(&mut cache, frame, &vparams);
                         sources.push(Source {
                             item: *item,
-                            local: Some(l),
-                            jac,
+                            shaded: Some(sh),
                             dq,
                         });
                     }
-                    let own = (id != NO_TRIANGLE)
-                        .then(|| local(frame, camera, scene, id as usize, x, y, true));
-                    let own_jac = (nv > 0).then(|| own.as_ref().map(jacobian)).flatten();
-                    let own_base = own.as_ref().map(|l| cache.get(frame, &vparams, l));
-                    let src_base: Vec<Option<usize>> = sources
-                        .iter()
-                        .map(|s| s.local.as_ref().map(|l| cache.get(frame, &vparams, l)))
-                        .collect();
+                    let has_own = id != NO_TRIANGLE;
+                    if has_own {
+                        let px = point(p);
+                        smooth_shading(
+                            frame,
+                            camera,
+                            scene,
+                            id as usize,
+                            &px,
+                            &mut scratch,
+                            &mut own.sm,
+                        );
+                        own.prepare(&mut cache, frame, &vparams);
+                    }
+                    let own_blended = has_own && own.sm.blended;
                     let store = &cache.store;
                     let beta_sum: f64 = sources.iter().map(|s| s.item.beta).sum();
 
                     // Vertex parameters.
-                    // Without blends a pixel is reached exactly by its triangle's parameters.
-                    let ks: &[u32] = if !mine.is_empty() {
+                    // Without blends or smoothing a pixel is reached exactly by its triangle's
+                    // parameters.
+                    let ks: &[u32] = if !mine.is_empty() || own_blended {
                         &all_params
-                    } else if id != NO_TRIANGLE {
+                    } else if has_own {
                         let t = id as usize;
                         &tri_reach[tri_reach_start[t] as usize..tri_reach_start[t + 1] as usize]
                     } else {
@@ -408,26 +498,25 @@ pub(crate) fn tangents_into(
                     };
                     for &k in ks {
                         let k = k as usize;
-                        if !mine.is_empty() && !reach[k].pixel(id, mine) {
+                        if (!mine.is_empty() || own_blended)
+                            && !reach[k].pixel(id, own_blended, mine)
+                        {
                             continue;
                         }
-                        let base = match (&own_jac, own_base) {
-                            (Some(j), Some(b)) if store[b + k].touched => {
-                                contract(j, &store[b + k].x)
-                            }
-                            _ => [0.0; 3],
+                        let vp = &vparams[k];
+                        let base = if has_own {
+                            own.tangent(store, k, vp)
+                        } else {
+                            [0.0; 3]
                         };
                         let mut v = base.map(|b| b * (1.0 - beta_sum));
-                        let vp = &vparams[k];
-                        for (s, sb) in sources.iter().zip(&src_base) {
+                        for s in &sources {
                             let it = &s.item;
                             let dbeta = it.dbeta_da.dot(&vp.dcam[it.edge[0] as usize])
                                 + it.dbeta_db.dot(&vp.dcam[it.edge[1] as usize]);
-                            let mut src = match (&s.jac, sb) {
-                                (Some(j), Some(b)) if store[b + k].touched => {
-                                    contract(j, &store[b + k].x)
-                                }
-                                _ => [0.0; 3],
+                            let mut src = match &s.shaded {
+                                Some(sh) => sh.tangent(store, k, vp),
+                                None => [0.0; 3],
                             };
                             let dqv = s.dq[0] * vp.dcam[it.edge[0] as usize]
                                 + s.dq[1] * vp.dcam[it.edge[1] as usize];
@@ -446,12 +535,15 @@ pub(crate) fn tangents_into(
                     if nl > 0 {
                         for j in 0..SH_COUNT {
                             for c in 0..3 {
-                                let at = |l: &Option<Local>| {
-                                    l.as_ref().map_or(0.0, |l| l.albedo[c] * l.transfer[j])
+                                let mut v = if has_own {
+                                    own.lighting_tangent(j, c) * (1.0 - beta_sum)
+                                } else {
+                                    0.0
                                 };
-                                let mut v = at(&own) * (1.0 - beta_sum);
                                 for s in &sources {
-                                    v += s.item.beta * at(&s.local);
+                                    if let Some(sh) = &s.shaded {
+                                        v += s.item.beta * sh.lighting_tangent(j, c);
+                                    }
                                 }
                                 let mut px = [0.0; 3];
                                 px[c] = v;
@@ -463,12 +555,12 @@ pub(crate) fn tangents_into(
                     // Albedo entries reaching this pixel or its blend sources.
                     if !albedo_index.is_empty() {
                         keys.clear();
-                        if let Some(l) = &own {
-                            albedo_keys(l, scene.albedo, &mut keys);
+                        if has_own {
+                            own.albedo_keys(scene.albedo, &mut keys);
                         }
                         for s in &sources {
-                            if let Some(l) = &s.local {
-                                albedo_keys(l, scene.albedo, &mut keys);
+                            if let Some(sh) = &s.shaded {
+                                sh.albedo_keys(scene.albedo, &mut keys);
                             }
                         }
                         keys.sort_unstable();
@@ -478,15 +570,18 @@ pub(crate) fn tangents_into(
                                 continue;
                             };
                             let a = &albedo_params[q];
-                            let at = |l: &Option<Local>| {
-                                l.as_ref()
-                                    .map_or([0.0; 3], |l| albedo_base(l, scene.albedo, a))
+                            let mut v = if has_own {
+                                own.albedo_tangent(scene.albedo, a)
+                                    .map(|b| b * (1.0 - beta_sum))
+                            } else {
+                                [0.0; 3]
                             };
-                            let mut v = at(&own).map(|b| b * (1.0 - beta_sum));
                             for s in &sources {
-                                let sv = at(&s.local);
-                                for c in 0..3 {
-                                    v[c] += s.item.beta * sv[c];
+                                if let Some(sh) = &s.shaded {
+                                    let sv = sh.albedo_tangent(scene.albedo, a);
+                                    for c in 0..3 {
+                                        v[c] += s.item.beta * sv[c];
+                                    }
                                 }
                             }
                             albedo_out[q].push(p as u32, v.map(|x| x as f32));

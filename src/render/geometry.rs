@@ -7,6 +7,7 @@ use facesolve_calib::PinholeCamera;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use super::antialias::AaItem;
+use super::seams::{TriLines, prepare_lines};
 use super::{RenderOptions, Scene};
 use crate::mesh::TriangleMesh;
 
@@ -18,6 +19,10 @@ pub(crate) const NO_VERTEX: u32 = u32::MAX;
 #[derive(Clone, Debug)]
 pub struct MeshTopology {
     pub(crate) opposite: Vec<[u32; 3]>,
+    /// Triangles around each vertex (compressed rows: vertex `v`'s are
+    /// `fan[fan_start[v]..fan_start[v + 1]]`), which edge smoothing draws on.
+    pub(crate) fan_start: Vec<u32>,
+    pub(crate) fan: Vec<u32>,
 }
 
 impl MeshTopology {
@@ -37,7 +42,41 @@ impl MeshTopology {
                 opposite[f1][e1] = triangles[f0][e0];
             }
         }
-        Self { opposite }
+        let nv = triangles
+            .iter()
+            .flatten()
+            .map(|&v| v as usize + 1)
+            .max()
+            .unwrap_or(0);
+        let mut fan_start = vec![0u32; nv + 1];
+        for &v in triangles.iter().flatten() {
+            fan_start[v as usize + 1] += 1;
+        }
+        for v in 0..nv {
+            fan_start[v + 1] += fan_start[v];
+        }
+        let mut fill = fan_start.clone();
+        let mut fan = vec![0u32; fan_start[nv] as usize];
+        for (f, t) in triangles.iter().enumerate() {
+            for &v in t {
+                fan[fill[v as usize] as usize] = f as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        Self {
+            opposite,
+            fan_start,
+            fan,
+        }
+    }
+
+    /// The triangles that have `v` as a corner.
+    pub(crate) fn fan(&self, v: u32) -> &[u32] {
+        let v = v as usize;
+        match (self.fan_start.get(v), self.fan_start.get(v + 1)) {
+            (Some(&a), Some(&b)) => &self.fan[a as usize..b as usize],
+            _ => &[],
+        }
     }
 
     pub fn triangle_count(&self) -> usize {
@@ -191,6 +230,10 @@ pub(crate) struct Frame {
     pub aa: Vec<AaItem>,
     /// Pixels the blends write; `None` without blends.
     pub aa_rect: Option<PixelRect>,
+    /// Per triangle, the lines of its edge-smoothing weight (`seams.rs`).
+    pub tri_lines: Vec<TriLines>,
+    /// Edge smoothing is on (`RenderOptions::smooth_seams`).
+    pub smooth: bool,
 }
 
 impl Frame {
@@ -211,6 +254,8 @@ impl Frame {
             covered: None,
             aa: Vec::new(),
             aa_rect: None,
+            tri_lines: Vec::new(),
+            smooth: false,
         }
     }
 
@@ -262,6 +307,10 @@ impl Frame {
             }
             self.tri_silhouette.push(mask);
         }
+        self.smooth = options.smooth_seams;
+        let mut lines = std::mem::take(&mut self.tri_lines);
+        prepare_lines(self, &mesh.triangles, &mut lines);
+        self.tri_lines = lines;
         let npix = camera.width as usize * camera.height as usize;
         // The rasterizer clears only the previous frame's `covered` rectangle, so a new size
         // starts from clean buffers.

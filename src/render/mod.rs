@@ -16,6 +16,7 @@ pub mod obj;
 pub mod primitives;
 mod raster;
 mod reverse;
+mod seams;
 mod sh;
 mod shading;
 mod sparse;
@@ -201,6 +202,9 @@ pub struct RenderOptions {
     pub cull_back_faces: bool,
     /// Triangles with a vertex closer than this (metres, camera z) are not drawn.
     pub near: f64,
+    /// Blend neighbouring triangles' shadings across interior edges, so the colour has no kink
+    /// where a pixel centre crosses an edge (docs/conventions.md, "Rendering").
+    pub smooth_seams: bool,
 }
 
 impl Default for RenderOptions {
@@ -209,6 +213,7 @@ impl Default for RenderOptions {
             antialias: true,
             cull_back_faces: true,
             near: 1e-3,
+            smooth_seams: true,
         }
     }
 }

@@ -2,14 +2,15 @@
 //! image `g`, accumulated per vertex over bands of rows in parallel, then pulled back through
 //! the vertex normals and the camera transform.
 
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::antialias::{source_point_jacobians, source_shading};
 use super::geometry::normal_adjoint;
 use super::raster::{BAND_ROWS, NO_TRIANGLE};
+use super::seams::{Smooth, smooth_shading};
 use super::sh::SH_COUNT;
-use super::shading::{Local, TRI_INPUTS, local};
+use super::shading::{Local, TRI_INPUTS};
 use super::{Albedo, AlbedoParam, ParameterSet, Render, Renderer, Scene};
 
 #[derive(Clone, Debug)]
@@ -131,6 +132,30 @@ fn add_shaded(
     }
 }
 
+/// Adds the adjoint `g` of a smoothed colour: each part's shading takes its share, and the
+/// weights' motion goes to the parts' corners.
+fn add_smooth(
+    acc: &mut Accum,
+    sm: &Smooth,
+    g: &[f64; 3],
+    lighting: bool,
+    scene: &Scene,
+    albedo: bool,
+) {
+    for part in &sm.parts {
+        let gs = g.map(|v| v * part.share);
+        add_shaded(acc, &part.local, &gs, lighting, scene, albedo);
+        if sm.blended {
+            let gd: f64 = (0..3)
+                .map(|c| g[c] * (part.local.colour[c] - sm.colour[c]))
+                .sum();
+            for i in 0..3 {
+                acc.cam[part.local.verts[i]] += part.dw_cam[i] * gd;
+            }
+        }
+    }
+}
+
 pub(crate) fn vjp(
     renderer: &Renderer,
     scene: &Scene,
@@ -167,6 +192,8 @@ pub(crate) fn vjp(
         .fold(
             || Accum::new(ntri, nv, nalbedo),
             |mut acc, band| {
+                let mut scratch = Vec::new();
+                let mut sm = Smooth::default();
                 let y0 = band * BAND_ROWS;
                 let y1 = (y0 + BAND_ROWS).min(h);
                 // Only pixels seeing a triangle have colour adjoints to pass on, and they lie
@@ -195,8 +222,17 @@ pub(crate) fn vjp(
                         if id == NO_TRIANGLE || g == [0.0; 3] {
                             continue;
                         }
-                        let l = local(frame, camera, scene, id as usize, x, y, true);
-                        add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
+                        let px = Vector2::new(x as f64, y as f64);
+                        smooth_shading(
+                            frame,
+                            camera,
+                            scene,
+                            id as usize,
+                            &px,
+                            &mut scratch,
+                            &mut sm,
+                        );
+                        add_smooth(&mut acc, &sm, &g, params.lighting, scene, want_albedo);
                     }
                 }
                 let a = frame.aa.partition_point(|it| (it.target as usize) < y0 * w);
@@ -206,9 +242,9 @@ pub(crate) fn vjp(
                     if g == [0.0; 3] || it.source_tri == NO_TRIANGLE {
                         continue;
                     }
-                    let l = source_shading(frame, camera, scene, it);
-                    add_shaded(&mut acc, &l, &g, params.lighting, scene, want_albedo);
-                    let [ja, jb] = source_point_jacobians(frame, camera, it, &l);
+                    source_shading(frame, camera, scene, it, &mut scratch, &mut sm);
+                    add_smooth(&mut acc, &sm, &g, params.lighting, scene, want_albedo);
+                    let [ja, jb] = source_point_jacobians(frame, camera, it, &sm);
                     let gv = Vector3::from(g);
                     acc.cam[it.edge[0] as usize] += ja.transpose() * gv;
                     acc.cam[it.edge[1] as usize] += jb.transpose() * gv;

@@ -3,11 +3,12 @@
 //! derivative passes contract with parameter tangents or adjoints.
 
 use facesolve_calib::PinholeCamera;
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::geometry::{Frame, PixelRect, ray};
 use super::raster::NO_TRIANGLE;
+use super::seams::smooth_colour;
 use super::sh::{SH_COUNT, sh_transfer};
 use super::texture::Footprint;
 use super::{Albedo, Background, RgbImage, Scene};
@@ -33,27 +34,8 @@ pub(crate) struct Local {
     pub footprint: Footprint,
 }
 
-#[inline]
-pub(crate) fn local(
-    frame: &Frame,
-    camera: &PinholeCamera,
-    scene: &Scene,
-    tri: usize,
-    x: usize,
-    y: usize,
-    derivs: bool,
-) -> Local {
-    local_ray(
-        frame,
-        camera,
-        scene,
-        tri,
-        ray(camera, x as f64, y as f64),
-        derivs,
-    )
-}
-
-/// As `local`, through any ray `r` (unit z), e.g. through an edge point between pixel centres.
+/// The shading through ray `r` (unit z) on the plane of triangle `tri`: at a pixel centre, an
+/// edge point between pixel centres, or a neighbour's pixel (`seams.rs`).
 #[inline]
 pub(crate) fn local_ray(
     frame: &Frame,
@@ -196,7 +178,7 @@ pub(crate) fn contract(j: &PixelJacobian, x: &[f64; TRI_INPUTS]) -> [f64; 3] {
 
 /// Colour at a pixel centre: the lean path of `local` for plain renders.
 #[inline]
-fn colour(frame: &Frame, scene: &Scene, tri: usize, r: Vector3<f64>) -> [f64; 3] {
+pub(crate) fn colour(frame: &Frame, scene: &Scene, tri: usize, r: Vector3<f64>) -> [f64; 3] {
     let t = &scene.mesh.triangles[tri];
     let c = &frame.tri_c[tri];
     let m = [r.dot(&c[0]), r.dot(&c[1]), r.dot(&c[2])];
@@ -273,11 +255,13 @@ pub(crate) fn shade_image(
             };
             let ids = &frame.tri_id[y * w..(y + 1) * w];
             let ry = ray(camera, 0.0, y as f64).y;
+            let mut scratch = Vec::new();
             for x in r.x0..=r.x1 {
                 let id = ids[x];
                 if id != NO_TRIANGLE {
                     let ray = Vector3::new(ray_x[x], ry, 1.0);
-                    row[x] = colour(frame, scene, id as usize, ray);
+                    let p = Vector2::new(x as f64, y as f64);
+                    row[x] = smooth_colour(frame, scene, id as usize, &p, ray, &mut scratch);
                 }
             }
         });

@@ -304,6 +304,71 @@ fn edge_bands_are_differentiable_at_coarse_steps() {
     }
 }
 
+/// A coarse, shaded sphere with noisy vertex colours (colour and shading slopes jump across
+/// every interior edge) and no self-occlusion: with the blend across interior edges the image
+/// is C1 there, so central differences at steps that straddle many pixel-centre crossings of
+/// interior edges still agree; without it the same check sees the kinks (which is what makes
+/// it a check).
+#[test]
+fn shading_is_smooth_across_interior_edges() {
+    let mesh = primitives::transformed(
+        &primitives::uv_sphere(0.1, 10, 14),
+        &RigidTransform::from_rt([0.4, 0.7, 0.2, 0.01, -0.005, 0.45]),
+    );
+    let colours = vertex_colours(&mesh);
+    let setup = Setup::new(
+        mesh,
+        Albedo::PerVertex(colours),
+        lighting(),
+        Background::Colour([0.1, 0.2, 0.3]),
+    );
+    let vt = vertex_tangents(&setup.mesh);
+    let params = ParameterSet {
+        vertex: Some(&vt),
+        ..Default::default()
+    };
+    // Only the surface's inside: the edge bands have their own test.
+    let worst = |smooth_seams: bool, h: f64| {
+        let options = RenderOptions {
+            smooth_seams,
+            ..Default::default()
+        };
+        let renderer = Renderer::new(camera(160, 120, 220.0), options);
+        let render = renderer.render(&setup.scene()).unwrap();
+        let mut inside: Vec<bool> = render
+            .frame
+            .tri_id
+            .iter()
+            .map(|&t| t != raster::NO_TRIANGLE)
+            .collect();
+        for it in &render.frame.aa {
+            inside[it.target as usize] = false;
+        }
+        let keep = |img: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            img.iter()
+                .zip(&inside)
+                .map(|(v, &k)| if k { *v } else { [0.0; 3] })
+                .collect()
+        };
+        let tan = renderer.tangents(&setup.scene(), &render, &params).unwrap();
+        (0..vt.names.len())
+            .map(|k| {
+                let fd = central_difference(&renderer, &setup, h, move_vertices(&vt.tangents[k]));
+                relative_l2(&keep(&tan.images[k].to_dense()), &keep(&fd))
+            })
+            .fold(0.0, f64::max)
+    };
+    for h in [5e-5, 1e-4] {
+        let (smooth, kinked) = (worst(true, h), worst(false, h));
+        eprintln!("step {h:e}: worst relative L2 error {smooth:.2e} smoothed, {kinked:.2e} not");
+        assert!(smooth < 1e-3, "step {h:e}: {smooth}");
+        assert!(
+            kinked > 3.0 * smooth,
+            "step {h:e}: the scene must have kinks to remove"
+        );
+    }
+}
+
 /// The edge band straddles silhouettes: a pixel centre on a straight edge over a flat
 /// background is half covered, and a flat-coloured triangle's rendered area (the sum of its
 /// coverage) matches its true area, so silhouettes are not dilated.
@@ -395,13 +460,12 @@ fn lighting_and_albedo_tangents_match_central_differences() {
         // Albedo entries that are visible: those of the triangle at the image centre.
         let centre = render.triangle_at(80, 60).expect("surface at the centre");
         let entries: Vec<usize> = if textured {
-            let l = shading::local(
+            let l = shading::local_ray(
                 &render.frame,
                 &renderer.camera,
                 &setup.scene(),
                 centre as usize,
-                80,
-                60,
+                geometry::ray(&renderer.camera, 80.0, 60.0),
                 false,
             );
             l.footprint.texel.iter().map(|&t| t as usize).collect()
