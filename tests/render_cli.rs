@@ -39,9 +39,8 @@ fn tangents_match_central_differences_on_a_turned_face() {
 }
 
 /// Poses that failed before the edge bands (1.0 at the first: upper-lip triangles fold and swap
-/// depth order; 2.6e-3 at the second). What remains at the default step is not antialiasing but
-/// kinks of the vertex-interpolated albedo and normals where a pixel centre crosses an interior
-/// mesh edge (measured 2.5e-3 and 2.3e-3, docs/accuracy.md "Renderer"), so the bound is 5e-3.
+/// depth order; 2.6e-3 at the second), and before the blend across interior edges (2.5e-3 and
+/// 2.3e-3: kinks of the vertex-interpolated shading where a pixel centre crosses an edge).
 #[test]
 fn tangents_match_central_differences_at_poses_that_failed_before() {
     for pose in [
@@ -49,6 +48,19 @@ fn tangents_match_central_differences_at_poses_that_failed_before() {
         "--pose=3.1426,0.002,0.001,0.0003,-0.0055,0.621",
     ] {
         let e = max_relative_error(&[pose]);
-        assert!(e < 5e-3, "{pose}: max relative error {e}");
+        assert!(e < 1e-3, "{pose}: max relative error {e}");
+    }
+}
+
+/// A ten times coarser step straddles many pixel-centre crossings of interior edges: without
+/// the blend across them this gave 2.3e-2 (default framing) and 3.2e-3 (yaw 30 degrees).
+#[test]
+fn tangents_match_central_differences_at_a_coarse_step() {
+    for pose in [
+        "--pose=3.14159265,0,0,0,-0.0057,0.621",
+        "--pose=3.14159265,0.5236,0,0,-0.0057,0.621",
+    ] {
+        let e = max_relative_error(&[pose, "--step", "1e-6"]);
+        assert!(e < 1e-3, "{pose}: max relative error {e}");
     }
 }
