@@ -23,7 +23,7 @@ use super::geometry::{Frame, MeshTopology, ray};
 use super::shading::{Local, colour, local_ray};
 
 /// Half width `b` of the blend across an edge (pixels).
-pub(crate) const SEAM_HALF: f64 = 0.125;
+pub(crate) const SEAM_HALF: f64 = 0.0625;
 /// Every triangle's weight vanishes farther than `b` from it, except within `b sqrt 2` of its
 /// corners (the corner lines cut the dilated corners off there).
 const CORNER_REACH: f64 = SEAM_HALF * std::f64::consts::SQRT_2;
@@ -454,13 +454,9 @@ mod tests {
         let w_at = |q: &[Vector2<f64>; 3], p: &Vector2<f64>| weight(&tri_lines(q, true), p);
         let h = 1e-6;
         let mut checked = 0;
-        for p in [
-            Vector2::new(10.1, 10.9),
-            Vector2::new(9.99, 11.0),
-            Vector2::new(12.0, 12.0),
-            Vector2::new(10.05, 10.1),
-            Vector2::new(13.9, 10.2),
-        ] {
+        // A grid over the triangle and its surroundings, finer than the band.
+        let grid = (0..120).flat_map(|i| (0..120).map(move |j| (i, j)));
+        for p in grid.map(|(i, j)| Vector2::new(9.9 + 0.0371 * i as f64, 9.9 + 0.0371 * j as f64)) {
             let lines = tri_lines(&q, true);
             let (w, d_q, d_p) = weight_gradient(&frame, [0, 1, 2], &lines, &p);
             assert!((w - w_at(&q, &p)).abs() < 1e-12);
@@ -491,7 +487,7 @@ mod tests {
                 checked += 1;
             }
         }
-        assert!(checked >= 3, "only {checked} points with a sloped weight");
+        assert!(checked >= 100, "only {checked} points with a sloped weight");
     }
 
     #[test]

@@ -358,7 +358,7 @@ fn shading_is_smooth_across_interior_edges() {
             })
             .fold(0.0, f64::max)
     };
-    for h in [5e-5, 1e-4] {
+    for h in [2e-5, 5e-5] {
         let (smooth, kinked) = (worst(true, h), worst(false, h));
         eprintln!("step {h:e}: worst relative L2 error {smooth:.2e} smoothed, {kinked:.2e} not");
         assert!(smooth < 1e-3, "step {h:e}: {smooth}");
