@@ -8,6 +8,8 @@
 //! outside is blended, toward the front triangle at `q` with weight `1 - smoothstep(d)` over
 //! `d < 1`. Over all silhouette edges the nearest one wins. The image is continuous in the
 //! vertices (also where consecutive edges meet, since they share the vertex and its shading).
+//! "Shading at `q`" is the surface's colour there blended across interior edges (`seams.rs`),
+//! as the pixels just inside the edge are.
 //! docs/conventions.md, "Rendering", states the rule.
 
 use facesolve_calib::PinholeCamera;
