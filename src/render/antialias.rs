@@ -377,7 +377,7 @@ pub(crate) fn source_point_jacobians(
     };
     // The point moves every part's shading and, when blended, the weights.
     let mut dc_dq = Matrix3x2::<f64>::zeros();
-    for part in &sm.parts {
+    for part in sm.parts() {
         dc_dq += colour_point_jacobian(frame, camera, &part.local) * part.share;
         if sm.blended {
             let dc = Vector3::from(std::array::from_fn(|ch| {

@@ -115,7 +115,7 @@ impl Shaded {
     fn prepare(&mut self, cache: &mut TriCache, frame: &Frame, vparams: &[VertexParam]) {
         self.jacs.clear();
         self.slots.clear();
-        for part in &self.sm.parts {
+        for part in self.sm.parts() {
             if !vparams.is_empty() {
                 self.jacs.push(jacobian(&part.local));
             }
@@ -126,7 +126,7 @@ impl Shaded {
     /// Colour tangent along vertex parameter `k`.
     fn tangent(&self, store: &[TriParam], k: usize, vp: &VertexParam) -> [f64; 3] {
         let mut v = self.sm.weight_tangent(&vp.dcam);
-        for (i, part) in self.sm.parts.iter().enumerate() {
+        for (i, part) in self.sm.parts().iter().enumerate() {
             let tp = &store[self.slots[i] + k];
             if tp.touched {
                 let c = contract(&self.jacs[i], &tp.x);
@@ -141,7 +141,7 @@ impl Shaded {
     /// Colour tangent along SH coefficient `j` of channel `c`.
     fn lighting_tangent(&self, j: usize, c: usize) -> f64 {
         self.sm
-            .parts
+            .parts()
             .iter()
             .map(|p| p.share * p.local.albedo[c] * p.local.transfer[j])
             .sum()
@@ -149,7 +149,7 @@ impl Shaded {
 
     fn albedo_tangent(&self, albedo: &Albedo, a: &AlbedoParam) -> [f64; 3] {
         let mut v = [0.0; 3];
-        for p in &self.sm.parts {
+        for p in self.sm.parts() {
             let b = albedo_base(&p.local, albedo, a);
             for ch in 0..3 {
                 v[ch] += p.share * b[ch];
@@ -159,7 +159,7 @@ impl Shaded {
     }
 
     fn albedo_keys(&self, albedo: &Albedo, out: &mut Vec<usize>) {
-        for p in &self.sm.parts {
+        for p in self.sm.parts() {
             albedo_keys(&p.local, albedo, out);
         }
     }

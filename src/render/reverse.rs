@@ -142,7 +142,7 @@ fn add_smooth(
     scene: &Scene,
     albedo: bool,
 ) {
-    for part in &sm.parts {
+    for part in sm.parts() {
         let gs = g.map(|v| v * part.share);
         add_shaded(acc, &part.local, &gs, lighting, scene, albedo);
         if sm.blended {

@@ -20,7 +20,7 @@ use nalgebra::{Matrix2, Vector2, Vector3};
 
 use super::Scene;
 use super::geometry::{Frame, MeshTopology, ray};
-use super::shading::{Local, colour, local_ray};
+use super::shading::{Local, colour, local_ray_into};
 
 /// Half width `b` of the blend across an edge (pixels).
 pub(crate) const SEAM_HALF: f64 = 0.0625;
@@ -253,12 +253,27 @@ pub(crate) struct Part {
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Smooth {
     pub colour: [f64; 3],
-    pub parts: Vec<Part>,
+    /// Storage reused across pixels: the first `len` are this colour's parts.
+    store: Vec<Part>,
+    len: usize,
     /// Whether the weights move with the vertices (else one part with share 1).
     pub blended: bool,
 }
 
 impl Smooth {
+    pub fn parts(&self) -> &[Part] {
+        &self.store[..self.len]
+    }
+
+    /// A fresh part slot (its fields are overwritten by the caller).
+    fn next(&mut self) -> &mut Part {
+        if self.len == self.store.len() {
+            self.store.push(Part::default());
+        }
+        self.len += 1;
+        &mut self.store[self.len - 1]
+    }
+
     /// Colour tangent from the weights' motion: `sum_T (c_T - colour) dw_T`, given camera-frame
     /// vertex tangents.
     #[inline]
@@ -267,7 +282,7 @@ impl Smooth {
         if !self.blended {
             return out;
         }
-        for part in &self.parts {
+        for part in self.parts() {
             let dw: f64 = (0..3)
                 .map(|i| part.dw_cam[i].dot(&dcam[part.local.verts[i]]))
                 .sum();
@@ -392,16 +407,14 @@ pub(crate) fn smooth_shading(
     out: &mut Smooth,
 ) {
     let r = ray(camera, p.x, p.y);
-    out.parts.clear();
+    out.len = 0;
     out.blended = blended(frame, owner, p);
     if !out.blended {
-        let local = local_ray(frame, camera, scene, owner, r, true);
-        out.colour = local.colour;
-        out.parts.push(Part {
-            local,
-            share: 1.0,
-            ..Default::default()
-        });
+        let part = out.next();
+        local_ray_into(frame, camera, scene, owner, r, true, &mut part.local);
+        part.share = 1.0;
+        let colour = part.local.colour;
+        out.colour = colour;
         return;
     }
     weights(
@@ -413,26 +426,24 @@ pub(crate) fn smooth_shading(
         scratch,
     );
     let total: f64 = scratch.iter().map(|(_, w)| w).sum();
-    out.colour = [0.0; 3];
+    let mut colour = [0.0; 3];
     for &(t, w) in scratch.iter() {
         let t = t as usize;
         let corners = scene.mesh.triangles[t].map(|v| v as usize);
         let (_, d_q, d_p) = weight_gradient(frame, corners, &frame.tri_lines[t], p);
-        let local = local_ray(frame, camera, scene, t, r, true);
         let share = w / total;
+        let part = out.next();
+        local_ray_into(frame, camera, scene, t, r, true, &mut part.local);
         for ch in 0..3 {
-            out.colour[ch] += share * local.colour[ch];
+            colour[ch] += share * part.local.colour[ch];
         }
-        let dw_cam = std::array::from_fn(|i| {
+        part.share = share;
+        part.dw_cam = std::array::from_fn(|i| {
             camera.project_jacobian(&frame.cam[corners[i]]).transpose() * (d_q[i] / total)
         });
-        out.parts.push(Part {
-            local,
-            share,
-            dw_cam,
-            dw_dp: d_p / total,
-        });
+        part.dw_dp = d_p / total;
     }
+    out.colour = colour;
 }
 
 #[cfg(test)]

@@ -34,17 +34,19 @@ pub(crate) struct Local {
     pub footprint: Footprint,
 }
 
-/// The shading through ray `r` (unit z) on the plane of triangle `tri`: at a pixel centre, an
-/// edge point between pixel centres, or a neighbour's pixel (`seams.rs`).
+/// The shading through ray `r` (unit z) on the plane of triangle `tri`, into `out`: at a pixel
+/// centre, an edge point between pixel centres, or a neighbour's pixel (`seams.rs`). Fields
+/// that only derivatives use (`k_b`, `k_n`) are left as they were when `derivs` is false.
 #[inline]
-pub(crate) fn local_ray(
+pub(crate) fn local_ray_into(
     frame: &Frame,
     _camera: &PinholeCamera,
     scene: &Scene,
     tri: usize,
     r: Vector3<f64>,
     derivs: bool,
-) -> Local {
+    out: &mut Local,
+) {
     let t = scene.mesh.triangles[tri];
     let verts = t.map(|i| i as usize);
     let c = &frame.tri_c[tri];
@@ -55,15 +57,13 @@ pub(crate) fn local_ray(
     let nlen = nsum.norm();
     let n = nsum / nlen;
     let transfer = sh_transfer(&n);
-    let mut out = Local {
-        tri,
-        verts,
-        r,
-        b,
-        inv_s,
-        transfer,
-        ..Default::default()
-    };
+    out.tri = tri;
+    out.verts = verts;
+    out.r = r;
+    out.b = b;
+    out.inv_s = inv_s;
+    out.transfer = transfer;
+    out.albedo = [0.0; 3];
     // d albedo[ch] / d b_i
     let mut da_db = [[0.0; 3]; 3];
     match scene.albedo {
@@ -119,7 +119,6 @@ pub(crate) fn local_ray(
     for ch in 0..3 {
         out.colour[ch] = out.albedo[ch] * out.shade[ch];
     }
-    out
 }
 
 /// Number of triangle-level tangent inputs of a pixel's colour: the tangents of the three

@@ -460,13 +460,15 @@ fn lighting_and_albedo_tangents_match_central_differences() {
         // Albedo entries that are visible: those of the triangle at the image centre.
         let centre = render.triangle_at(80, 60).expect("surface at the centre");
         let entries: Vec<usize> = if textured {
-            let l = shading::local_ray(
+            let mut l = shading::Local::default();
+            shading::local_ray_into(
                 &render.frame,
                 &renderer.camera,
                 &setup.scene(),
                 centre as usize,
                 geometry::ray(&renderer.camera, 80.0, 60.0),
                 false,
+                &mut l,
             );
             l.footprint.texel.iter().map(|&t| t as usize).collect()
         } else {
