@@ -11,8 +11,8 @@ use facesolve::cameras::plate::linear_to_srgb;
 use facesolve::cameras::undistort::{FovPolicy, undistorted_pinhole};
 use facesolve::mesh::TriangleMesh;
 use facesolve::render::{
-    Albedo, AlbedoParam, AlbedoSelection, Background, MeshTopology, ParameterSet, RenderOptions,
-    Renderer, RgbImage, Scene, ShLighting, obj::read_obj,
+    Albedo, AlbedoParam, AlbedoSelection, Background, MeshTopology, ParameterSet, Render,
+    RenderOptions, Renderer, RgbImage, Scene, ShLighting, obj::read_obj,
 };
 use facesolve::rig::{
     DemoOptions, EulerXyz, ParamId, ParamSelection, Pose, Rig, RigData, RigParams,
@@ -57,6 +57,10 @@ pub struct RenderArgs {
     /// Central-difference step (parameter units).
     #[arg(long, default_value_t = 1e-7)]
     step: f64,
+    /// With --check-gradients: also list the N pixels contributing most to the pose, jaw and
+    /// blendshape errors, with the triangles the base, plus and minus renders see there.
+    #[arg(long, default_value_t = 0)]
+    worst_pixels: usize,
 }
 
 fn load_rig(args: &RenderArgs) -> anyhow::Result<Rig> {
@@ -264,6 +268,7 @@ fn check_gradients(
     params: &RigParams,
     shade: &Shading,
     h: f64,
+    worst_pixels: usize,
 ) -> anyhow::Result<()> {
     let selection = ParamSelection::all(rig.blendshapes().len());
     let (mesh, tangents) = rig.evaluate_with_tangents(params, &selection)?;
@@ -303,6 +308,7 @@ fn check_gradients(
             }
             None => worst_by_type.push((kind.to_string(), 1, err)),
         };
+    let mut worst: Vec<WorstPixel> = Vec::new();
     let pb = facesolve::progress::bar(images.images.len() as u64, "checking");
     for (k, id) in selection.0.iter().enumerate() {
         let kind = match id {
@@ -311,14 +317,23 @@ fn check_gradients(
             ParamId::JawRotation(_) | ParamId::JawTranslation(_) => "jaw",
             ParamId::Blendshape(_) => "blendshape",
         };
-        let render_at = |delta: f64| -> anyhow::Result<RgbImage> {
+        let render_at = |delta: f64| -> anyhow::Result<Render> {
             let mut p = params.clone();
             p.set(*id, p.get(*id) + delta);
             let m = rig.evaluate(&p)?;
-            Ok(renderer.render(&scene(&m, &topology, shade))?.into_image())
+            Ok(renderer.render(&scene(&m, &topology, shade))?)
         };
-        let fd = difference(&render_at(h)?, &render_at(-h)?, h);
-        record(kind, relative_l2(&images.images[k].to_dense(), &fd));
+        let (plus, minus) = (render_at(h)?, render_at(-h)?);
+        let fd = difference(plus.image(), minus.image(), h);
+        let tangent = images.images[k].to_dense();
+        record(kind, relative_l2(&tangent, &fd));
+        if worst_pixels > 0 {
+            let name = id.name(rig.blendshape_names());
+            let renders = [&base, &plus, &minus];
+            worst.extend(worst_of(&tangent, &fd, worst_pixels, &name, &renders));
+            worst.sort_by(|a, b| b.share.total_cmp(&a.share));
+            worst.truncate(worst_pixels);
+        }
         pb.inc(1);
     }
     for j in 0..facesolve::render::SH_COUNT {
@@ -369,8 +384,97 @@ fn check_gradients(
         println!("{kind:<18} {n:>3} parameters  max relative L2 error {err:.3e}");
         max = max.max(*err);
     }
+    if worst_pixels > 0 {
+        print_worst(&worst, &mesh.triangles);
+    }
     println!("max relative error: {max:.3e}");
     Ok(())
+}
+
+/// One pixel's share of a parameter's relative L2 error, and what the renders see there.
+struct WorstPixel {
+    share: f64,
+    param: String,
+    x: u32,
+    y: u32,
+    tangent: [f64; 3],
+    fd: [f64; 3],
+    /// Triangles at the pixel in the base, plus-step and minus-step renders.
+    triangles: [Option<u32>; 3],
+}
+
+/// The `n` pixels with the largest `|tangent - fd| / |fd|_2` of one parameter.
+fn worst_of(
+    tangent: &[[f64; 3]],
+    fd: &[[f64; 3]],
+    n: usize,
+    param: &str,
+    renders: &[&Render; 3],
+) -> Vec<WorstPixel> {
+    let norm = fd.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+    let width = renders[0].image().width as usize;
+    let mut errs: Vec<(f64, usize)> = tangent
+        .iter()
+        .zip(fd)
+        .enumerate()
+        .map(|(i, (t, f))| {
+            let e: f64 = (0..3).map(|c| (t[c] - f[c]).powi(2)).sum();
+            (e.sqrt() / norm.max(f64::MIN_POSITIVE), i)
+        })
+        .collect();
+    errs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    errs.truncate(n);
+    errs.into_iter()
+        .map(|(share, i)| {
+            let (x, y) = ((i % width) as u32, (i / width) as u32);
+            WorstPixel {
+                share,
+                param: param.to_string(),
+                x,
+                y,
+                tangent: tangent[i],
+                fd: fd[i],
+                triangles: renders.map(|r| r.triangle_at(x, y)),
+            }
+        })
+        .collect()
+}
+
+fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]]) {
+    // How the plus and minus renders' triangles relate: the same, sharing a corner (an edge
+    // band's business), or unrelated (an occlusion change no mesh edge bounds, e.g. a crossing).
+    let relation = |a: Option<u32>, b: Option<u32>| match (a, b) {
+        (Some(a), Some(b)) if a == b => "same triangle",
+        (Some(a), Some(b)) => {
+            let (ta, tb) = (triangles[a as usize], triangles[b as usize]);
+            if ta.iter().any(|v| tb.contains(v)) {
+                "adjacent"
+            } else {
+                "NOT adjacent"
+            }
+        }
+        (None, None) => "background",
+        _ => "silhouette",
+    };
+    let show = |t: Option<u32>| t.map_or("-".to_string(), |t| t.to_string());
+    println!("worst pixels (share of the parameter's relative L2 error):");
+    for w in worst {
+        let [b, p, m] = w.triangles;
+        println!(
+            "  {:<12} ({:>3},{:>3}) share {:.2e}  tangent {:+.3e} fd {:+.3e} (red)  \
+             triangles base {} plus {} minus {}: {}",
+            w.param,
+            w.x,
+            w.y,
+            w.share,
+            w.tangent[0],
+            w.fd[0],
+            show(b),
+            show(p),
+            show(m),
+            relation(p, m)
+        );
+    }
 }
 
 pub fn run(args: RenderArgs) -> anyhow::Result<()> {
@@ -395,7 +499,14 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
     let shade = shading(&rig, &camera, &args.background)?;
     let renderer = Renderer::new(camera, RenderOptions::default());
     if args.check_gradients {
-        return check_gradients(&rig, &renderer, &params, &shade, args.step);
+        return check_gradients(
+            &rig,
+            &renderer,
+            &params,
+            &shade,
+            args.step,
+            args.worst_pixels,
+        );
     }
     let out = args
         .out

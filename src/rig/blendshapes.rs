@@ -9,6 +9,12 @@ use super::regions::*;
 
 pub const CM: f64 = 0.01;
 
+/// How far apart `lips_press` leaves the inner lip contours, and `blink` the lid contours
+/// (metres): surfaces pressed exactly together cross each other (tested, see
+/// `rig::demo::tests::no_expression_makes_surfaces_cross`).
+pub const PRESS_GAP: f64 = 0.1 * CM;
+pub const LID_GAP: f64 = 0.06 * CM;
+
 /// Names of the demo blendshapes, in rig order.
 pub const DEMO_SHAPES: [&str; 17] = [
     "smile_L",
@@ -270,7 +276,10 @@ impl<'a> FaceGeometry<'a> {
             let (line, half_gap) = self.lip_line(q.x);
             let g = self.lip_weight(q, 0.6 * CM);
             let d = (q.y - line).abs();
-            let close = half_gap * (1.0 - smoothstep(half_gap, half_gap + 1.0 * CM, d));
+            // The contours stop PRESS_GAP apart: pressed exactly onto one line, the lips'
+            // surfaces near the corners cross each other and the mouth interior.
+            let reach = (half_gap - 0.5 * PRESS_GAP).max(0.0);
+            let close = reach * (1.0 - smoothstep(half_gap, half_gap + 1.0 * CM, d));
             let dy = if q.y >= line { -close } else { close };
             Vector3::new(0.0, dy, -0.12 * CM) * g
         })
@@ -327,14 +336,18 @@ impl<'a> FaceGeometry<'a> {
             // the lid line stays between the corners and nothing folds there.
             let middle = (std::f64::consts::PI * ((q.x - x0) / (x1 - x0)).clamp(0.0, 1.0)).sin();
             let meet = l + (u - l) * (0.5 - 0.25 * middle);
+            // The lids stop LID_GAP apart (less at the corners, where they already meet): lids
+            // meeting exactly cross each other in 3-D where the eye's surface curves.
+            let gap = (u.y - l.y).min(LID_GAP) * 0.5;
+            let (meet_u, meet_l) = (meet + Vector3::y() * gap, meet - Vector3::y() * gap);
             if q.y >= u.y - 1e-9 {
-                (meet - u) * falloff(q.y - u.y, 0.9 * CM)
+                (meet_u - u) * falloff(q.y - u.y, 0.9 * CM)
             } else if q.y <= l.y + 1e-9 {
-                (meet - l) * falloff(l.y - q.y, 0.5 * CM)
+                (meet_l - l) * falloff(l.y - q.y, 0.5 * CM)
             } else {
                 // Between the lids no canonical vertex lies; this keeps the field continuous.
                 let t = (q.y - l.y) / (u.y - l.y);
-                (meet - l) * (1.0 - t) + (meet - u) * t
+                (meet_l - l) * (1.0 - t) + (meet_u - u) * t
             }
         })
     }

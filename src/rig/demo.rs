@@ -164,6 +164,55 @@ pub fn build(options: &DemoOptions) -> Result<Rig, RigError> {
     }
 }
 
+/// The expressions the demo rig must render without surfaces crossing: the neutral, every
+/// blendshape and jaw preset at 1, and the combinations the renderer's gradient checks and the
+/// solver's tests use. Each case is a list of `name=value` settings for [`Rig::apply_settings`].
+pub fn intersection_cases(rig: &Rig) -> Vec<Vec<(String, f64)>> {
+    let one = |n: &str| vec![(n.to_string(), 1.0)];
+    let mut cases = vec![Vec::new()];
+    cases.extend(rig.blendshape_names().iter().map(|n| one(n)));
+    cases.extend(rig.jaw_presets().iter().map(|j| one(&j.name)));
+    let combos: [&[(&str, f64)]; 8] = [
+        &[("jaw_open", 0.3)],
+        &[("smile_L", 0.8), ("smile_R", 0.8)],
+        &[("pucker", 0.8)],
+        &[("jaw_open", 0.3), ("lips_press", 1.0)],
+        &[("jaw_open", 1.0), ("lips_press", 1.0)],
+        &[("jaw_open", 0.3), ("funnel", 1.0)],
+        &[("jaw_open", 1.0), ("funnel", 1.0)],
+        &[("jaw_open", 0.5), ("smile_L", 0.6)],
+    ];
+    cases.extend(
+        combos
+            .iter()
+            .map(|c| c.iter().map(|(n, v)| (n.to_string(), *v)).collect()),
+    );
+    cases
+}
+
+/// A triangle index with the name of the rig part it belongs to.
+pub type PartTriangle<'r> = (usize, &'r str);
+
+/// Crossing triangle pairs of the demo rig under `settings` (rig frame, see
+/// [`super::intersect::intersections`]), each with the names of the two triangles' parts.
+pub fn crossings<'r>(
+    rig: &'r Rig,
+    settings: &[(String, f64)],
+) -> Result<Vec<(PartTriangle<'r>, PartTriangle<'r>)>, RigError> {
+    let p = rig.apply_settings(&rig.neutral_params(), settings)?;
+    let x = rig.evaluate_rig_frame(&p)?;
+    let part = |t: usize| {
+        rig.parts()
+            .iter()
+            .find(|p| p.triangles.contains(&t))
+            .map_or("?", |p| p.name.as_str())
+    };
+    Ok(super::intersect::intersections(&x, rig.triangles())
+        .into_iter()
+        .map(|(a, b)| ((a, part(a)), (b, part(b))))
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -298,7 +347,16 @@ mod tests {
             .expect("upper lid moves");
         let closed = rig.neutral()[386] + blink.deltas[k];
         let lower = rig.neutral()[374];
-        assert!((closed.y - lower.y).abs() < 0.26 * (rig.neutral()[386].y - lower.y));
+        let opening = rig.neutral()[386].y - lower.y;
+        assert!((closed.y - lower.y).abs() < 0.26 * opening + super::super::blendshapes::LID_GAP);
+        // The lids stop LID_GAP apart rather than pressing through each other.
+        let k = blink.indices.iter().position(|&i| i == 374).unwrap();
+        let lower_closed = lower + blink.deltas[k];
+        let gap = closed.y - lower_closed.y;
+        assert!(
+            (gap - super::super::blendshapes::LID_GAP).abs() < 1e-4,
+            "lid gap {gap}"
+        );
     }
 
     #[test]
@@ -379,6 +437,41 @@ mod tests {
             report.is_empty(),
             "triangles turned by more than 78 degrees: {report:?}"
         );
+    }
+
+    /// No two surfaces of the demo rig cross under any expression of [`intersection_cases`]:
+    /// a crossing line is no mesh edge, so the renderer's edge bands miss it and the image jumps.
+    #[test]
+    fn no_expression_makes_surfaces_cross() {
+        for subdivisions in [0, 1] {
+            let rig = Rig::demo(&DemoOptions {
+                subdivisions,
+                ..Default::default()
+            })
+            .unwrap_or_else(|e| panic!("{e}"));
+            let mut report = Vec::new();
+            for case in intersection_cases(&rig) {
+                let found = crossings(&rig, &case).unwrap();
+                if !found.is_empty() {
+                    let mut kinds: Vec<(&str, &str, usize)> = Vec::new();
+                    for ((_, pa), (_, pb)) in &found {
+                        match kinds.iter_mut().find(|k| (k.0, k.1) == (*pa, *pb)) {
+                            Some(k) => k.2 += 1,
+                            None => kinds.push((pa, pb, 1)),
+                        }
+                    }
+                    let first: Vec<_> = found.iter().take(4).map(|(a, b)| (a.0, b.0)).collect();
+                    report.push(format!(
+                        "subdiv {subdivisions} {case:?}: {kinds:?}, e.g. {first:?}"
+                    ));
+                }
+            }
+            assert!(
+                report.is_empty(),
+                "crossing triangles:\n{}",
+                report.join("\n")
+            );
+        }
     }
 
     #[test]

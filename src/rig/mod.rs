@@ -9,6 +9,7 @@ pub mod demo;
 pub mod dir_loader;
 mod evaluate;
 pub mod gltf_loader;
+pub mod intersect;
 mod mouth;
 mod obj;
 pub mod params;

@@ -68,6 +68,14 @@ const RINGS: [(f64, f64, f64); 4] = [
     (3.0, 0.8, 0.7),
 ];
 const CAP_DEPTH: f64 = 3.6;
+/// Fraction by which each ring's jaw weight goes from its lip vertex's to its half's (0 or 1).
+const RING_TO_HALF: [f64; 4] = [0.0, 0.5, 1.0, 1.0];
+/// The teeth: depth behind the inner upper lip, near and far edge from the lips' parting line,
+/// and half-width as a fraction of the inner mouth corners' (all cm but the last).
+const TEETH_DEPTH: f64 = 0.9;
+const TEETH_NEAR: f64 = 0.12;
+const TEETH_FAR: f64 = 0.67;
+const TEETH_WIDTH: f64 = 0.7;
 
 /// The bag behind the lips. `face_triangles` must already have the opening (see [`open_mouth`]);
 /// new vertices are numbered from `first`.
@@ -92,7 +100,9 @@ pub fn mouth_bag(
     };
     let mut e = Extra::default();
     let mut ring_index: Vec<Vec<u32>> = vec![rim.iter().map(|&i| i as u32).collect()];
-    for (&(depth, bulge, scale), &follow) in RINGS.iter().zip(&RING_FOLLOW) {
+    for ((&(depth, bulge, scale), &follow), &to_half) in
+        RINGS.iter().zip(&RING_FOLLOW).zip(&RING_TO_HALF)
+    {
         let mut ids = Vec::with_capacity(m);
         for (j, &i) in rim.iter().enumerate() {
             let o = p[i] - centre;
@@ -103,7 +113,10 @@ pub fn mouth_bag(
             );
             ids.push(first + e.positions.len() as u32);
             e.positions.push(q);
-            e.jaw_weights.push(jaw[i]);
+            // Deeper rings go over to the skinning of their half (0 above, like the upper
+            // teeth; 1 below, like the lower teeth), so the teeth stay inside as the jaw moves.
+            let half = 0.5 * (1.0 - side(j));
+            e.jaw_weights.push(jaw[i] + (half - jaw[i]) * to_half);
             e.follows.push((follow > 0.0).then_some((i, follow)));
             e.uvs.push(uvs[i]);
         }
@@ -138,7 +151,7 @@ pub fn mouth_bag(
 }
 
 /// Upper teeth (jaw weight 0) and lower teeth (weight 1): curved bands following the inner lips
-/// 4.5 mm behind them, facing forward.
+/// `TEETH_DEPTH` behind them, facing forward, kept inside the bag under every expression.
 pub fn teeth(g: &FaceGeometry, uvs: &[Vector2<f64>], first: u32) -> Extra {
     let p = g.p;
     let upper: Vec<Vector3<f64>> = LIP_UPPER_INNER.iter().map(|&i| p[i]).collect();
@@ -154,13 +167,13 @@ pub fn teeth(g: &FaceGeometry, uvs: &[Vector2<f64>], first: u32) -> Extra {
     };
     let columns = 11;
     let mut e = Extra::default();
-    for (weight, near, far) in [(0.0, 0.08, 0.9), (1.0, -0.08, -0.9)] {
+    for (weight, near, far) in [(0.0, TEETH_NEAR, TEETH_FAR), (1.0, -TEETH_NEAR, -TEETH_FAR)] {
         let base = first + e.positions.len() as u32;
         for c in 0..columns {
             let t = c as f64 / (columns - 1) as f64;
-            let x = centre_x + (upper[0].x - centre_x) * 0.8 * (1.0 - 2.0 * t);
+            let x = centre_x + (upper[0].x - centre_x) * TEETH_WIDTH * (1.0 - 2.0 * t);
             let (line, _) = g.lip_line(x);
-            let z = at_x(&upper, x).z - 0.45 * CM;
+            let z = at_x(&upper, x).z - TEETH_DEPTH * CM;
             for dy in [near, far] {
                 let q = Vector3::new(x, line + dy * CM, z);
                 e.uvs.push(nearest_uv(&q));
