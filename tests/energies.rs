@@ -276,6 +276,17 @@ fn compare(a: &LandmarkBlockEval, b: &LandmarkBlockEval) -> (f64, f64, f64) {
         .zip(&b.landmarks)
         .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt())
         .collect();
+    let n = d.len() as f64;
+    let offset: [f64; 2] = std::array::from_fn(|c| {
+        let sum: f64 = a
+            .landmarks
+            .iter()
+            .zip(&b.landmarks)
+            .map(|(p, q)| p[c] - q[c])
+            .sum();
+        sum / n
+    });
+    println!("mean landmark offset (crop camera - full frame): {offset:.3?} px");
     let (ja, jb) = (
         a.jacobians[0].as_ref().unwrap(),
         b.jacobians[0].as_ref().unwrap(),
@@ -333,9 +344,12 @@ fn crop_camera_path_equals_full_frame_path() {
     println!(
         "detector crop: landmarks median {med:.3} px, max {max:.3} px apart; Jacobian columns {jac:.3}"
     );
-    // The edge band straddles silhouettes (docs/conventions.md, "Rendering"), so neither path
-    // biases the silhouette's position.
-    assert!(med < 0.5 && max < 4.0, "median {med} max {max}");
+    // The edge band straddles silhouettes against the background (docs/conventions.md,
+    // "Rendering"), so neither path biases their position; self-occlusion edges (lips over the
+    // mouth bag, teeth over the bag) still spread half a pixel of each render's own resolution,
+    // and FaceMesh answers to the mouth: median 0.39 px with the teeth 4.5 mm behind the lips,
+    // 0.69 px since they sit 9 mm behind (docs/accuracy.md, "Renderer").
+    assert!(med < 0.8 && max < 4.0, "median {med} max {max}");
 }
 
 fn rotation_error_deg(a: &Pose, b: &Pose) -> f64 {
