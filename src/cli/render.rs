@@ -385,7 +385,7 @@ fn check_gradients(
         max = max.max(*err);
     }
     if worst_pixels > 0 {
-        print_worst(&worst, &mesh.triangles);
+        print_worst(&worst, &mesh.triangles, rig);
     }
     println!("max relative error: {max:.3e}");
     Ok(())
@@ -440,7 +440,7 @@ fn worst_of(
         .collect()
 }
 
-fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]]) {
+fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]], rig: &Rig) {
     // How the plus and minus renders' triangles relate: the same, sharing a corner (an edge
     // band's business), or unrelated (an occlusion change no mesh edge bounds, e.g. a crossing).
     let relation = |a: Option<u32>, b: Option<u32>| match (a, b) {
@@ -456,7 +456,16 @@ fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]]) {
         (None, None) => "background",
         _ => "silhouette",
     };
-    let show = |t: Option<u32>| t.map_or("-".to_string(), |t| t.to_string());
+    let show = |t: Option<u32>| {
+        t.map_or("-".to_string(), |t| {
+            let part = rig
+                .parts()
+                .iter()
+                .find(|p| p.triangles.contains(&(t as usize)))
+                .map_or("no part", |p| p.name.as_str());
+            format!("{t} ({part})")
+        })
+    };
     println!("worst pixels (share of the parameter's relative L2 error):");
     for w in worst {
         let [b, p, m] = w.triangles;

@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use super::antialias::AaItem;
 use super::seams::{TriLines, prepare_lines};
+use super::sh::ShadePolynomial;
 use super::{RenderOptions, Scene};
 use crate::mesh::TriangleMesh;
 
@@ -234,6 +235,8 @@ pub(crate) struct Frame {
     pub tri_lines: Vec<TriLines>,
     /// Edge smoothing is on (`RenderOptions::smooth_seams`).
     pub smooth: bool,
+    /// The scene's lighting, folded for plain renders.
+    pub shade: ShadePolynomial,
 }
 
 impl Frame {
@@ -256,6 +259,7 @@ impl Frame {
             aa_rect: None,
             tri_lines: Vec::new(),
             smooth: false,
+            shade: ShadePolynomial::default(),
         }
     }
 
@@ -308,6 +312,7 @@ impl Frame {
             self.tri_silhouette.push(mask);
         }
         self.smooth = options.smooth_seams;
+        self.shade = ShadePolynomial::new(scene.lighting);
         let mut lines = std::mem::take(&mut self.tri_lines);
         prepare_lines(self, &mesh.triangles, &mut lines);
         self.tri_lines = lines;

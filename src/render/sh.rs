@@ -70,6 +70,39 @@ pub fn sh_transfer(n: &Vector3<f64>) -> [f64; SH_COUNT] {
     std::array::from_fn(|j| LOBE[j] * y[j])
 }
 
+/// `ShLighting::shade` folded into one quadratic per channel in the unit normal's components,
+/// `k . (1, y, z, x, xy, yz, z^2, xz, x^2 - y^2)`: the same value with a third of the products,
+/// for the plain render's per-pixel shading.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ShadePolynomial {
+    k: [[f64; 3]; SH_COUNT],
+}
+
+impl ShadePolynomial {
+    pub fn new(lighting: &ShLighting) -> Self {
+        const NORM: [f64; SH_COUNT] = [Y0, Y1, Y1, Y1, Y2, Y2, Y20, Y2, Y22];
+        let mut k = [[0.0; 3]; SH_COUNT];
+        for (j, lj) in lighting.coefficients.iter().enumerate() {
+            for c in 0..3 {
+                k[j][c] = lj[c] * LOBE[j] * NORM[j];
+            }
+        }
+        // Y20 is 3 z^2 - 1: its constant goes to the first term, the z^2 term takes 3.
+        for c in 0..3 {
+            k[0][c] -= k[6][c];
+            k[6][c] *= 3.0;
+        }
+        Self { k }
+    }
+
+    #[inline]
+    pub fn shade(&self, n: &Vector3<f64>) -> [f64; 3] {
+        let (x, y, z) = (n.x, n.y, n.z);
+        let m = [1.0, y, z, x, x * y, y * z, z * z, x * z, x * x - y * y];
+        std::array::from_fn(|c| (0..SH_COUNT).map(|j| self.k[j][c] * m[j]).sum())
+    }
+}
+
 /// Incoming radiance as 9 SH coefficients per linear-RGB channel, `coefficients[j][channel]`,
 /// in the reference frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -170,6 +203,31 @@ mod tests {
             s += f(&Vector3::new(r * phi.cos(), r * phi.sin(), z));
         }
         s * 4.0 * PI / n as f64
+    }
+
+    #[test]
+    fn folded_polynomial_shades_as_the_basis_does() {
+        let lighting = ShLighting {
+            coefficients: std::array::from_fn(|j| {
+                [
+                    0.3 + 0.1 * j as f64,
+                    -0.2 + 0.05 * j as f64,
+                    0.7 - 0.08 * j as f64,
+                ]
+            }),
+        };
+        let folded = ShadePolynomial::new(&lighting);
+        for (theta, phi) in [(0.3, 0.2), (1.2, -2.0), (2.5, 1.0), (0.0, 0.0), (1.6, 3.1)] {
+            let n = Vector3::new(
+                f64::sin(theta) * f64::cos(phi),
+                f64::sin(theta) * f64::sin(phi),
+                f64::cos(theta),
+            );
+            let (a, b) = (lighting.shade(&n), folded.shade(&n));
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() < 1e-14, "{a:?} {b:?} at {n:?}");
+            }
+        }
     }
 
     #[test]

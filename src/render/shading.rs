@@ -186,7 +186,7 @@ pub(crate) fn colour(frame: &Frame, scene: &Scene, tri: usize, r: Vector3<f64>) 
     let (v0, v1, v2) = (t[0] as usize, t[1] as usize, t[2] as usize);
     let nsum = frame.normals[v0] * b[0] + frame.normals[v1] * b[1] + frame.normals[v2] * b[2];
     let n = nsum / nsum.norm();
-    let shade = scene.lighting.shade(&n);
+    let shade = frame.shade.shade(&n);
     let albedo = match scene.albedo {
         Albedo::PerVertex(colours) => {
             let (a0, a1, a2) = (colours[v0], colours[v1], colours[v2]);
