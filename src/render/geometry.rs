@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use super::antialias::AaItem;
 use super::seams::{TriLines, prepare_lines};
 use super::sh::ShadePolynomial;
-use super::{RenderOptions, Scene};
+use super::{Albedo, RenderOptions, Scene};
 use crate::mesh::TriangleMesh;
 
 pub(crate) const NO_VERTEX: u32 = u32::MAX;
@@ -206,6 +206,19 @@ impl PixelRect {
 }
 
 /// Everything a render computes that its derivative passes reuse.
+/// Per triangle, the ray-space forms of its interpolated attributes: with `c_i` its edge
+/// functions and `r` a pixel's ray, `sum_i a_i b_i = (r . sum_i a_i c_i) / (r . s)`,
+/// `s = c_0 + c_1 + c_2`, so a plain render's pixel needs no per-vertex lookups
+/// (`shading::colour`).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct TriShade {
+    pub s: Vector3<f64>,
+    /// `sum_i n_i c_i^T`: times `r`, the unnormalised normal times `r . s`.
+    pub normal: Matrix3<f64>,
+    /// Per-vertex albedo: one row per channel; texture: the u and v rows (the third is zero).
+    pub attr: [Vector3<f64>; 3],
+}
+
 pub(crate) struct Frame {
     pub width: u32,
     pub height: u32,
@@ -218,6 +231,7 @@ pub(crate) struct Frame {
     /// Per triangle `c_i = P_j x P_k` (cyclic): the ray-space edge functions. The
     /// perspective-correct barycentrics through ray `r` are `r . c_i / r . (c_0 + c_1 + c_2)`.
     pub tri_c: Vec<[Vector3<f64>; 3]>,
+    pub tri_shade: Vec<TriShade>,
     /// Triangle is drawn (in front of the near plane, and facing the camera when culling).
     pub tri_drawn: Vec<bool>,
     /// Bit `e` set: edge `e` of the triangle is a silhouette (no neighbour across it, or the
@@ -250,6 +264,7 @@ impl Frame {
             normals: Vec::new(),
             normal_len: Vec::new(),
             tri_c: Vec::new(),
+            tri_shade: Vec::new(),
             tri_drawn: Vec::new(),
             tri_silhouette: Vec::new(),
             tri_id: Vec::new(),
@@ -286,6 +301,7 @@ impl Frame {
         self.normals = normals;
         self.normal_len = normal_len;
         self.tri_c.clear();
+        self.tri_shade.clear();
         self.tri_drawn.clear();
         self.tri_silhouette.clear();
         for (f, t) in mesh.triangles.iter().enumerate() {
@@ -297,6 +313,26 @@ impl Frame {
             let in_front = a.z > options.near && b.z > options.near && c.z > options.near;
             self.tri_drawn
                 .push(in_front && (facing || !options.cull_back_faces));
+            let v = t.map(|i| i as usize);
+            let attr = match &scene.albedo {
+                Albedo::PerVertex(colours) => std::array::from_fn(|ch| {
+                    (0..3)
+                        .map(|i| cs[i] * colours[v[i]][ch])
+                        .sum::<Vector3<f64>>()
+                }),
+                Albedo::Texture(_) => {
+                    let uvs = mesh.uvs.as_ref().expect("validated: texture needs UVs");
+                    let row = |k: usize| (0..3).map(|i| cs[i] * uvs[v[i]][k]).sum::<Vector3<f64>>();
+                    [row(0), row(1), Vector3::zeros()]
+                }
+            };
+            self.tri_shade.push(TriShade {
+                s: cs[0] + cs[1] + cs[2],
+                normal: (0..3)
+                    .map(|i| self.normals[v[i]] * cs[i].transpose())
+                    .sum::<Matrix3<f64>>(),
+                attr,
+            });
             self.tri_c.push(cs);
             let mut mask = 0u8;
             for e in 0..3 {

@@ -99,7 +99,13 @@ impl ShadePolynomial {
     pub fn shade(&self, n: &Vector3<f64>) -> [f64; 3] {
         let (x, y, z) = (n.x, n.y, n.z);
         let m = [1.0, y, z, x, x * y, y * z, z * z, x * z, x * x - y * y];
-        std::array::from_fn(|c| (0..SH_COUNT).map(|j| self.k[j][c] * m[j]).sum())
+        let mut out = self.k[0];
+        for j in 1..SH_COUNT {
+            for c in 0..3 {
+                out[c] += self.k[j][c] * m[j];
+            }
+        }
+        out
     }
 }
 

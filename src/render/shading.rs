@@ -178,27 +178,15 @@ pub(crate) fn contract(j: &PixelJacobian, x: &[f64; TRI_INPUTS]) -> [f64; 3] {
 /// Colour at a pixel centre: the lean path of `local` for plain renders.
 #[inline]
 pub(crate) fn colour(frame: &Frame, scene: &Scene, tri: usize, r: Vector3<f64>) -> [f64; 3] {
-    let t = &scene.mesh.triangles[tri];
-    let c = &frame.tri_c[tri];
-    let m = [r.dot(&c[0]), r.dot(&c[1]), r.dot(&c[2])];
-    let inv_s = 1.0 / (m[0] + m[1] + m[2]);
-    let b = m.map(|v| v * inv_s);
-    let (v0, v1, v2) = (t[0] as usize, t[1] as usize, t[2] as usize);
-    let nsum = frame.normals[v0] * b[0] + frame.normals[v1] * b[1] + frame.normals[v2] * b[2];
+    let ts = &frame.tri_shade[tri];
+    let inv_s = 1.0 / r.dot(&ts.s);
+    let nsum = ts.normal * r * inv_s;
     let n = nsum / nsum.norm();
     let shade = frame.shade.shade(&n);
     let albedo = match scene.albedo {
-        Albedo::PerVertex(colours) => {
-            let (a0, a1, a2) = (colours[v0], colours[v1], colours[v2]);
-            std::array::from_fn(|ch| a0[ch] * b[0] + a1[ch] * b[1] + a2[ch] * b[2])
-        }
+        Albedo::PerVertex(_) => ts.attr.map(|a| a.dot(&r) * inv_s),
         Albedo::Texture(tex) => {
-            let uvs = scene
-                .mesh
-                .uvs
-                .as_ref()
-                .expect("validated: texture needs UVs");
-            tex.sample_colour(&(uvs[v0] * b[0] + uvs[v1] * b[1] + uvs[v2] * b[2]))
+            tex.sample_colour(&(Vector2::new(ts.attr[0].dot(&r), ts.attr[1].dot(&r)) * inv_s))
         }
     };
     std::array::from_fn(|ch| albedo[ch] * shade[ch])
