@@ -393,7 +393,8 @@ impl Renderer {
         Ok(())
     }
 
-    /// Forward mode: one sparse tangent image per parameter.
+    /// Forward mode: one sparse tangent image per parameter. `render` must be this renderer's
+    /// render of `scene`: its geometry and lighting are taken as rendered.
     pub fn tangents(
         &self,
         scene: &Scene,
@@ -428,7 +429,7 @@ impl Renderer {
     }
 
     /// Reverse mode: `J^T adjoint` for the same parameters, plus the gradient with respect to
-    /// every reference-frame vertex position.
+    /// every reference-frame vertex position. `render` must be this renderer's render of `scene`.
     pub fn vjp(
         &self,
         scene: &Scene,

@@ -47,6 +47,7 @@ pub fn sh_basis(n: &Vector3<f64>) -> [f64; SH_COUNT] {
 }
 
 /// Gradient of each basis polynomial with respect to `n` (not projected onto the sphere).
+#[cfg(test)]
 fn sh_basis_gradient(n: &Vector3<f64>) -> [[f64; 3]; SH_COUNT] {
     let (x, y, z) = (n.x, n.y, n.z);
     [
@@ -106,6 +107,23 @@ impl ShadePolynomial {
             }
         }
         out
+    }
+
+    /// `shade(n)` and its gradient per channel with respect to `n` as a polynomial (not
+    /// projected onto the sphere), as `ShLighting::shade_with_gradient`.
+    #[inline]
+    pub fn shade_with_gradient(&self, n: &Vector3<f64>) -> ([f64; 3], [[f64; 3]; 3]) {
+        let (x, y, z) = (n.x, n.y, n.z);
+        let k = &self.k;
+        let shade = self.shade(n);
+        let grad = std::array::from_fn(|c| {
+            [
+                k[3][c] + k[4][c] * y + k[7][c] * z + 2.0 * k[8][c] * x,
+                k[1][c] + k[4][c] * x + k[5][c] * z - 2.0 * k[8][c] * y,
+                k[2][c] + k[5][c] * y + 2.0 * k[6][c] * z + k[7][c] * x,
+            ]
+        });
+        (shade, grad)
     }
 }
 
@@ -170,7 +188,7 @@ impl ShLighting {
     }
 
     /// As `shade_with_gradient`, given `t = sh_transfer(n)`.
-    #[inline]
+    #[cfg(test)]
     pub(crate) fn shade_with_gradient_from(
         &self,
         n: &Vector3<f64>,
@@ -230,8 +248,18 @@ mod tests {
                 f64::cos(theta),
             );
             let (a, b) = (lighting.shade(&n), folded.shade(&n));
+            let ((_, ga), (_, gb)) = (
+                lighting.shade_with_gradient(&n),
+                folded.shade_with_gradient(&n),
+            );
             for c in 0..3 {
                 assert!((a[c] - b[c]).abs() < 1e-14, "{a:?} {b:?} at {n:?}");
+                for i in 0..3 {
+                    assert!(
+                        (ga[c][i] - gb[c][i]).abs() < 1e-14,
+                        "{ga:?} {gb:?} at {n:?}"
+                    );
+                }
             }
         }
     }

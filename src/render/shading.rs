@@ -95,7 +95,7 @@ pub(crate) fn local_ray_into(
         }
     }
     if derivs {
-        let (shade, grad) = scene.lighting.shade_with_gradient_from(&n, &transfer);
+        let (shade, grad) = frame.shade.shade_with_gradient(&n);
         out.shade = shade;
         for ch in 0..3 {
             let g = Vector3::from(grad[ch]);
@@ -108,13 +108,7 @@ pub(crate) fn local_ray_into(
             }
         }
     } else {
-        let mut shade = [0.0; 3];
-        for (tj, lj) in transfer.iter().zip(&scene.lighting.coefficients) {
-            for ch in 0..3 {
-                shade[ch] += tj * lj[ch];
-            }
-        }
-        out.shade = shade;
+        out.shade = frame.shade.shade(&n);
     }
     for ch in 0..3 {
         out.colour[ch] = out.albedo[ch] * out.shade[ch];
