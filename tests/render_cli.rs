@@ -64,3 +64,46 @@ fn tangents_match_central_differences_at_a_coarse_step() {
         assert!(e < 1e-3, "{pose}: max relative error {e}");
     }
 }
+
+/// `--worst-pixels N` lists the N pixels contributing most to the pose, jaw and blendshape
+/// errors, largest share first, with the triangle and rig part each of the three renders shows.
+#[test]
+fn worst_pixels_name_the_pixel_triangles_and_parts() {
+    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+        .args(["render", "--check-gradients", "--worst-pixels", "4"])
+        .output()
+        .expect("run facesolve");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    let listing: Vec<&str> = stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("worst pixels"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .collect();
+    assert_eq!(listing.len(), 4, "{stdout}");
+    let share = |l: &str| -> f64 {
+        let s = l
+            .split("share ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next());
+        s.and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no share in {l}"))
+    };
+    let shares: Vec<f64> = listing.iter().map(|l| share(l)).collect();
+    assert!(shares.windows(2).all(|w| w[0] >= w[1]), "{stdout}");
+    assert!(shares.iter().all(|&s| s > 0.0 && s <= 1.0), "{stdout}");
+    for l in &listing {
+        assert!(l.contains("triangles base "), "{l}");
+        let parts_named = ["(face)", "(mouth_interior)", "(teeth)"]
+            .iter()
+            .map(|p| l.matches(p).count())
+            .sum::<usize>()
+            + l.matches(" - ").count()
+            + l.matches(" -:").count();
+        assert_eq!(
+            parts_named, 3,
+            "each render's triangle or '-' for none: {l}"
+        );
+    }
+}
