@@ -205,7 +205,6 @@ impl PixelRect {
     }
 }
 
-/// Everything a render computes that its derivative passes reuse.
 /// Per triangle, the ray-space forms of its interpolated attributes: with `c_i` its edge
 /// functions and `r` a pixel's ray, `sum_i a_i b_i = (r . sum_i a_i c_i) / (r . s)`,
 /// `s = c_0 + c_1 + c_2`, so a plain render's pixel needs no per-vertex lookups
@@ -219,6 +218,7 @@ pub(crate) struct TriShade {
     pub attr: [Vector3<f64>; 3],
 }
 
+/// Everything a render computes that its derivative passes reuse.
 pub(crate) struct Frame {
     pub width: u32,
     pub height: u32,
@@ -231,6 +231,7 @@ pub(crate) struct Frame {
     /// Per triangle `c_i = P_j x P_k` (cyclic): the ray-space edge functions. The
     /// perspective-correct barycentrics through ray `r` are `r . c_i / r . (c_0 + c_1 + c_2)`.
     pub tri_c: Vec<[Vector3<f64>; 3]>,
+    /// Per triangle, the normal and albedo in ray-space form (plain renders).
     pub tri_shade: Vec<TriShade>,
     /// Triangle is drawn (in front of the near plane, and facing the camera when culling).
     pub tri_drawn: Vec<bool>,
@@ -249,7 +250,7 @@ pub(crate) struct Frame {
     pub tri_lines: Vec<TriLines>,
     /// Edge smoothing is on (`RenderOptions::smooth_seams`).
     pub smooth: bool,
-    /// The scene's lighting, folded for plain renders.
+    /// The scene's lighting, folded into one quadratic per channel (every shading pass).
     pub shade: ShadePolynomial,
 }
 

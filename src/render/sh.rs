@@ -73,7 +73,7 @@ pub fn sh_transfer(n: &Vector3<f64>) -> [f64; SH_COUNT] {
 
 /// `ShLighting::shade` folded into one quadratic per channel in the unit normal's components,
 /// `k . (1, y, z, x, xy, yz, z^2, xz, x^2 - y^2)`: the same value with a third of the products,
-/// for the plain render's per-pixel shading.
+/// for the per-pixel shading of renders and their derivative passes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub(crate) struct ShadePolynomial {
     k: [[f64; 3]; SH_COUNT],
@@ -181,19 +181,11 @@ impl ShLighting {
     }
 
     /// `shade(n)` and its gradient per channel with respect to the unit normal, as a polynomial
-    /// in n (the caller projects onto the tangent plane).
+    /// in n (the caller projects onto the tangent plane), from the basis: the reference the
+    /// renderer's `ShadePolynomial` is tested against.
     #[cfg(test)]
     pub(crate) fn shade_with_gradient(&self, n: &Vector3<f64>) -> ([f64; 3], [[f64; 3]; 3]) {
-        self.shade_with_gradient_from(n, &sh_transfer(n))
-    }
-
-    /// As `shade_with_gradient`, given `t = sh_transfer(n)`.
-    #[cfg(test)]
-    pub(crate) fn shade_with_gradient_from(
-        &self,
-        n: &Vector3<f64>,
-        t: &[f64; SH_COUNT],
-    ) -> ([f64; 3], [[f64; 3]; 3]) {
+        let t = sh_transfer(n);
         let g = sh_basis_gradient(n);
         let mut out = [0.0; 3];
         let mut grad = [[0.0; 3]; 3];
