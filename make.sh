@@ -13,7 +13,10 @@ scripts/install-system-deps.sh
 case "${1:-}" in
 demo)
     shift
-    cargo run --quiet --bin facesolve -- demo "$@"
+    scripts/fetch-assets.sh
+    # The demo runs `facesolve synth`, which is the facesolve-synth binary beside facesolve.
+    cargo build --quiet --workspace --bins
+    "$CARGO_TARGET_DIR/debug/facesolve" demo "$@"
     ;;
 test)
     shift

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod energies;
 pub mod mesh;
 pub mod networks;
+pub mod pipeline;
 pub mod progress;
 pub mod render;
 pub mod report;

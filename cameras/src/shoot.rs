@@ -52,6 +52,21 @@ pub struct MatchmoveInfo {
     pub artist_chan: Option<PathBuf>,
 }
 
+/// `[solve]`: settings of `facesolve solve` that belong to the shoot, each optional.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolveInfo {
+    /// The near-neutral frame the appearance (texture and lighting) is fitted on; chosen
+    /// automatically when absent.
+    pub appearance_frame: Option<i64>,
+}
+
+impl SolveInfo {
+    pub fn is_empty(&self) -> bool {
+        self.appearance_frame.is_none()
+    }
+}
+
 /// One `[[camera]]` entry.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -73,6 +88,8 @@ pub struct ShootManifest {
     pub rig: RigInfo,
     #[serde(default)]
     pub matchmove: MatchmoveInfo,
+    #[serde(default, skip_serializing_if = "SolveInfo::is_empty")]
+    pub solve: SolveInfo,
     pub camera: Vec<CameraEntry>,
 }
 

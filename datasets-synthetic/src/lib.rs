@@ -520,6 +520,7 @@ impl Generator {
                 truth_chan: Some("matchmove.chan".into()),
                 artist_chan: Some("artist_matchmove.chan".into()),
             },
+            solve: Default::default(),
             camera: entries,
         };
         manifest.write(&out.join("shoot.toml"))?;

@@ -1,5 +1,8 @@
-//! `facesolve demo`: the main job on the embedded default. Until the solver exists it is the
-//! calibration validation of the example stereo witness rig (cameras/examples/stereo-witness).
+//! `facesolve demo`: the main job on the embedded default. It makes a 12-frame synthetic
+//! stereo-witness shoot (`facesolve synth`), solves it (`facesolve solve`), compares the solve,
+//! the PnP baseline and the artist matchmove with the ground truth (`facesolve report`) and
+//! prints their headline errors; then it validates the calibration of the example stereo
+//! witness rig (cameras/examples/stereo-witness).
 
 use std::path::{Path, PathBuf};
 
@@ -13,14 +16,138 @@ use super::calib::{self, say};
 
 #[derive(clap::Args)]
 pub struct DemoArgs {
-    /// Directory for the camera files and PNGs the demo writes.
+    /// Directory for the shoot, the run, the reports, the camera files and PNGs.
     #[arg(long, default_value = "facesolve-demo")]
     pub out: PathBuf,
+    /// Frames of the synthetic shoot.
+    #[arg(long, default_value_t = 12)]
+    pub frames: u32,
+    /// Seed of the synthetic shoot.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Only the calibration validation (no shoot, no solve).
+    #[arg(long)]
+    pub calibration_only: bool,
+}
+
+/// Runs this executable with `args`, failing with its stderr.
+fn facesolve(args: &[&std::ffi::OsStr]) -> anyhow::Result<()> {
+    let me = std::env::current_exe().context("locating the facesolve executable")?;
+    let status = std::process::Command::new(&me)
+        .args(args)
+        .status()
+        .with_context(|| format!("running {}", me.display()))?;
+    anyhow::ensure!(status.success(), "facesolve {:?} failed ({status})", args);
+    Ok(())
+}
+
+fn headline(report: &Path) -> anyhow::Result<(String, String)> {
+    let text = std::fs::read_to_string(report).with_context(|| format!("{}", report.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}", report.display()))?;
+    let pick = |c: &serde_json::Value| {
+        let s = if c["visible"].is_null() {
+            &c["all"]
+        } else {
+            &c["visible"]
+        };
+        let f = |k: &str| {
+            s[k]["median"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{x:.2}"))
+        };
+        format!(
+            "rotation {} deg, translation {} mm, jaw {} deg (median over {} frames)",
+            f("rotation_deg"),
+            f("translation_mm"),
+            f("jaw_rotation_deg"),
+            s["rotation_deg"]["count"]
+        )
+    };
+    Ok((pick(&v["comparison"]), pick(&v["baseline"]["comparison"])))
+}
+
+fn solve_demo(dir: &Path, frames: u32, seed: u64) -> anyhow::Result<()> {
+    let shoot = dir.join("shoot");
+    let manifest = shoot.join("shoot.toml");
+    let os = |s: &str| std::ffi::OsString::from(s);
+    if !manifest.is_file() {
+        say!("== facesolve synth --preset stereo-witness --frames {frames} --seed {seed}");
+        facesolve(&[
+            &os("synth"),
+            &os("--preset"),
+            &os("stereo-witness"),
+            &os("--frames"),
+            &os(&frames.to_string()),
+            &os("--seed"),
+            &os(&seed.to_string()),
+            &os("--out"),
+            shoot.as_os_str(),
+        ])?;
+    }
+    let run = dir.join("run");
+    say!(
+        "== facesolve solve {} --out {}",
+        manifest.display(),
+        run.display()
+    );
+    let overlays = format!("1-{}", frames.min(3));
+    facesolve(&[
+        &os("solve"),
+        manifest.as_os_str(),
+        &os("--out"),
+        run.as_os_str(),
+        &os("--overlays"),
+        &os(&overlays),
+    ])?;
+    let report = dir.join("report");
+    let solved = run.join("solved.json");
+    let pnp = run.join("baseline_pnp.json");
+    say!(
+        "== facesolve report --shoot {} --solved {} --baseline {}",
+        manifest.display(),
+        solved.display(),
+        pnp.display()
+    );
+    facesolve(&[
+        &os("report"),
+        &os("--shoot"),
+        manifest.as_os_str(),
+        &os("--solved"),
+        solved.as_os_str(),
+        &os("--baseline"),
+        pnp.as_os_str(),
+        &os("--out"),
+        report.as_os_str(),
+    ])?;
+    // The artist matchmove against the truth, for the third line.
+    let artist_report = dir.join("report-artist");
+    facesolve(&[
+        &os("report"),
+        &os("--shoot"),
+        manifest.as_os_str(),
+        &os("--out"),
+        artist_report.as_os_str(),
+    ])?;
+    let (solve, baseline) = headline(&report.join("report.json"))?;
+    let (artist, _) = headline(&artist_report.join("report.json"))?;
+    say!();
+    say!("errors against the ground truth (visible frames):");
+    say!("  deep-energy solve: {solve}");
+    say!("  PnP baseline:      {baseline}");
+    say!("  artist matchmove:  {artist}");
+    say!("  report: {}", report.join("report.md").display());
+    say!("  overlays: {}", run.join("overlays").display());
+    say!();
+    Ok(())
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let dir = &args.out;
     std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+    if !args.calibration_only {
+        solve_demo(dir, args.frames, args.seed)?;
+    }
     let mut written: Vec<PathBuf> = Vec::new();
     let mut models = Vec::new();
     for (name, text) in STEREO_WITNESS {

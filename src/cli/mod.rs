@@ -42,6 +42,8 @@ pub enum Command {
     Synth(synth::SynthArgs),
     /// Errors of a solved head track against a reference matchmove: JSON, Markdown, plots.
     Report(report::ReportArgs),
+    /// Solve a shoot: head pose, jaw and blendshape curves of every frame.
+    Solve(solve::SolveArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -56,6 +58,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Landmarks(a) => landmarks::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Report(a) => report::run(a),
+        Command::Solve(a) => solve::run(a),
     }
 }
 
@@ -68,4 +71,5 @@ mod models;
 mod render;
 mod report;
 mod rig;
+mod solve;
 mod synth;

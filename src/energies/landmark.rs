@@ -32,7 +32,8 @@ use crate::render::{
     ShLighting, TangentImages, crop_camera,
 };
 use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
-use crate::solver::CostFunction;
+use crate::solver::{CostFunction, Loss};
+use facesolve_cameras::LinearImage;
 
 /// An encoded render and, when derivatives were asked for, its encoded tangent images.
 type EncodedRender = (FloatImage, Option<Vec<FloatImage>>);
@@ -72,31 +73,72 @@ impl Appearance {
     }
 }
 
-/// One solver parameter block a landmark block touches.
+/// CPU time spent inside landmark blocks, summed over every block and thread that shares it:
+/// rendering (rig evaluation, render, tangent images, encoding) and the network (forward and
+/// JVP). The solver's own linear algebra is in its `Summary`.
+#[derive(Debug, Default)]
+pub struct EvalTimes {
+    render_ns: std::sync::atomic::AtomicU64,
+    network_ns: std::sync::atomic::AtomicU64,
+}
+
+impl EvalTimes {
+    pub fn render_seconds(&self) -> f64 {
+        self.render_ns.load(std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9
+    }
+    pub fn network_seconds(&self) -> f64 {
+        self.network_ns.load(std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9
+    }
+    fn add(counter: &std::sync::atomic::AtomicU64, since: std::time::Instant) {
+        counter.fetch_add(
+            since.elapsed().as_nanos() as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+    }
+}
+
+/// One solver parameter block a landmark block touches. Each names its parameters through
+/// [`ParamId`]'s variants (the flat layout of docs/conventions.md "Rig" lives in `rig::params`
+/// only), so no block carries index literals.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RigBlock {
     /// The rigid head pose: `[rot_x rot_y rot_z tx ty tz]` (radians, metres).
     Pose,
+    /// The head rotation alone: `[rot_x rot_y rot_z]`.
+    Rotation,
+    /// The head translation alone: `[tx ty tz]`.
+    Translation,
     /// The jaw: `[jaw_rx jaw_ry jaw_rz jaw_tx jaw_ty jaw_tz]`.
     Jaw,
+    /// The jaw's opening alone: `[jaw_rx]` (positive opens the mouth).
+    JawOpen,
+    /// The jaw without its opening: `[jaw_ry jaw_rz jaw_tx jaw_ty jaw_tz]`.
+    JawRest,
     /// The listed blendshape weights, in this order.
     Weights(Vec<usize>),
 }
 
+const AXES: [usize; 3] = [0, 1, 2];
+
 impl RigBlock {
     pub fn params(&self) -> Vec<ParamId> {
+        let rot = AXES.map(ParamId::Rotation);
+        let trans = AXES.map(ParamId::Translation);
+        let jaw_rot = AXES.map(ParamId::JawRotation);
+        let jaw_trans = AXES.map(ParamId::JawTranslation);
         match self {
-            RigBlock::Pose => (0..6).map(ParamId::from_index).collect(),
-            RigBlock::Jaw => (6..12).map(ParamId::from_index).collect(),
+            RigBlock::Pose => rot.into_iter().chain(trans).collect(),
+            RigBlock::Rotation => rot.to_vec(),
+            RigBlock::Translation => trans.to_vec(),
+            RigBlock::Jaw => jaw_rot.into_iter().chain(jaw_trans).collect(),
+            RigBlock::JawOpen => jaw_rot[..1].to_vec(),
+            RigBlock::JawRest => jaw_rot[1..].iter().copied().chain(jaw_trans).collect(),
             RigBlock::Weights(k) => k.iter().map(|&k| ParamId::Blendshape(k)).collect(),
         }
     }
 
     pub fn size(&self) -> usize {
-        match self {
-            RigBlock::Pose | RigBlock::Jaw => 6,
-            RigBlock::Weights(k) => k.len(),
-        }
+        self.params().len()
     }
 }
 
@@ -108,6 +150,24 @@ impl RigBlocks {
     /// Only the rigid pose.
     pub fn rigid() -> Self {
         Self(vec![RigBlock::Pose])
+    }
+
+    /// Every parameter of a rig with `num_blendshapes` shapes, split so that a solve stage can
+    /// hold any of them constant: rotation, translation, jaw opening, the rest of the jaw, the
+    /// weights.
+    pub fn staged(num_blendshapes: usize) -> Self {
+        Self(vec![
+            RigBlock::Rotation,
+            RigBlock::Translation,
+            RigBlock::JawOpen,
+            RigBlock::JawRest,
+            RigBlock::Weights((0..num_blendshapes).collect()),
+        ])
+    }
+
+    /// Where `block` sits in this list.
+    pub fn position(&self, block: &RigBlock) -> Option<usize> {
+        self.0.iter().position(|b| b == block)
     }
 
     /// Each block's current values in `p`, to initialise the problem's parameter blocks.
@@ -162,6 +222,22 @@ pub struct LandmarkBlock {
     sizes: Vec<usize>,
     base: RigParams,
     path: RenderPath,
+    /// What the render is composited over: per observation crop (crop-camera path) or one
+    /// full-frame image; `None` is the appearance's flat colour.
+    plate_background: Option<PlateBackground>,
+    /// Contour edges `(i, j, sqrt weight)` of the E2 term, both landmarks active.
+    edges: Vec<(usize, usize, f64)>,
+    /// Applied to each landmark's (and each edge's) residual pair on its own, so a few wrong
+    /// landmarks cannot drag the block (a loss on the whole block could not single them out).
+    landmark_loss: Loss,
+    times: Option<Arc<EvalTimes>>,
+}
+
+/// The undistorted plate as the render's background, resampled for each render path.
+#[derive(Clone, Debug)]
+struct PlateBackground {
+    full: Background,
+    crops: Vec<Background>,
 }
 
 impl LandmarkBlock {
@@ -258,7 +334,87 @@ impl LandmarkBlock {
             sizes,
             base,
             path: RenderPath::default(),
+            plate_background: None,
+            edges: Vec::new(),
+            landmark_loss: Loss::Trivial,
+            times: None,
         })
+    }
+
+    /// Composites every render over `plate` (the undistorted, linear plate this block's
+    /// observation was made on), so the network sees the same hair, neck and background around
+    /// the face in the plate and in the render (Bao et al. Sec. 3).
+    pub fn with_plate_background(mut self, plate: &LinearImage) -> Result<Self, EnergyError> {
+        let invalid = |message: String| EnergyError::Invalid {
+            camera: self.observation.camera.clone(),
+            frame: self.observation.frame,
+            message,
+        };
+        if plate.channels != 3
+            || (plate.width, plate.height) != (self.camera.width, self.camera.height)
+        {
+            return Err(invalid(format!(
+                "the background plate is {}x{} with {} channels; the camera is {}x{} RGB",
+                plate.width, plate.height, plate.channels, self.camera.width, self.camera.height
+            )));
+        }
+        let full = crate::render::RgbImage {
+            width: plate.width,
+            height: plate.height,
+            pixels: plate
+                .data
+                .chunks_exact(3)
+                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+                .collect(),
+        };
+        let size = self.network.input_size();
+        let crops = self
+            .observation
+            .crops
+            .iter()
+            .map(|c| Background::Image(resample_window(&full, &window(c, size))))
+            .collect();
+        self.plate_background = Some(PlateBackground {
+            full: Background::Image(full),
+            crops,
+        });
+        Ok(self)
+    }
+
+    /// Adds the edge term E2: for each `(i, j)` of consecutive landmarks along a contour, the
+    /// residual `(N_j - N_i)(F(p)) - (N_j - N_i)(F*)` with weight `weight` (squared). Edges with
+    /// an inactive end are dropped.
+    pub fn with_edges(mut self, edges: &[(usize, usize)], weight: f64) -> Self {
+        let active: std::collections::HashSet<usize> =
+            self.active.iter().map(|&(i, _)| i).collect();
+        let s = weight.max(0.0).sqrt();
+        self.edges = edges
+            .iter()
+            .filter(|(i, j)| active.contains(i) && active.contains(j) && s > 0.0)
+            .map(|&(i, j)| (i, j, s))
+            .collect();
+        self
+    }
+
+    /// Adds this block's render and network time to `times`.
+    pub fn with_times(mut self, times: Arc<EvalTimes>) -> Self {
+        self.times = Some(times);
+        self
+    }
+
+    fn timed<T>(&self, network: bool, f: impl FnOnce() -> T) -> T {
+        let start = std::time::Instant::now();
+        let out = f();
+        if let Some(t) = &self.times {
+            EvalTimes::add(if network { &t.network_ns } else { &t.render_ns }, start);
+        }
+        out
+    }
+
+    /// A robust loss on each landmark's squared residual pair (docs/energies.md).
+    pub fn with_landmark_loss(mut self, loss: Loss) -> Self {
+        self.landmark_loss = loss;
+        self
     }
 
     pub fn with_render_path(mut self, path: RenderPath) -> Self {
@@ -334,6 +490,7 @@ impl LandmarkBlock {
             frame: obs.frame,
             source,
         };
+        let rig_start = std::time::Instant::now();
         let (mesh, tangents) = if selection.is_empty() {
             (self.rig.evaluate(&p).map_err(rig_err)?, None)
         } else {
@@ -343,14 +500,10 @@ impl LandmarkBlock {
                 .map_err(rig_err)?;
             (m, Some(t))
         };
-        let background = Background::Colour(self.appearance.background);
-        let scene = Scene {
-            mesh: &mesh,
-            topology: &self.topology,
-            albedo: &self.appearance.albedo,
-            lighting: &self.appearance.lighting,
-            background: &background,
-        };
+        if let Some(t) = &self.times {
+            EvalTimes::add(&t.render_ns, rig_start);
+        }
+        let flat = Background::Colour(self.appearance.background);
         let net: &dyn LandmarkNetwork = self.network.as_ref();
         let size = net.input_size();
         let params = tangents.as_ref().map(|vt| ParameterSet {
@@ -359,7 +512,16 @@ impl LandmarkBlock {
             albedo: None,
         });
         // Renders `camera`, returning the encoded image and, when asked, its encoded tangents.
-        let shoot = |camera: PinholeCamera| -> Result<EncodedRender, EnergyError> {
+        let shoot_inner = |camera: PinholeCamera,
+                           background: &Background|
+         -> Result<EncodedRender, EnergyError> {
+            let scene = Scene {
+                mesh: &mesh,
+                topology: &self.topology,
+                albedo: &self.appearance.albedo,
+                lighting: &self.appearance.lighting,
+                background,
+            };
             let renderer = Renderer::new(camera, self.appearance.options);
             let render = renderer.render(&scene).map_err(|e| self.err_render(e))?;
             let (image, slope) = encode_render(render.image());
@@ -373,8 +535,16 @@ impl LandmarkBlock {
             let ts = t.images.iter().map(|i| encode_tangent(i, &slope)).collect();
             Ok((image, Some(ts)))
         };
+        let shoot = |camera: PinholeCamera,
+                     background: &Background|
+         -> Result<EncodedRender, EnergyError> {
+            self.timed(false, || shoot_inner(camera, background))
+        };
         let full = match self.path {
-            RenderPath::FullFrame => Some(shoot(self.camera)?),
+            RenderPath::FullFrame => Some(shoot(
+                self.camera,
+                self.plate_background.as_ref().map_or(&flat, |b| &b.full),
+            )?),
             RenderPath::CropCamera => None,
         };
         // Plate-pixel landmarks and, per selected parameter, their plate-pixel derivatives,
@@ -383,12 +553,16 @@ impl LandmarkBlock {
         let mut landmarks = vec![[0.0; 2]; obs.targets.len()];
         let n_sel = tangents.as_ref().map_or(0, |t| t.len());
         let mut d = vec![vec![[0.0; 2]; obs.targets.len()]; n_sel];
-        for crop in &obs.crops {
+        for (c, crop) in obs.crops.iter().enumerate() {
             let (pts, dp): (Vec<[f64; 2]>, Option<PointTangents>) = match &full {
                 None => {
                     let camera = crop_camera(&self.camera, &window(crop, size))
                         .map_err(|e| self.err_render(e))?;
-                    let (image, ts) = shoot(camera)?;
+                    let background = self
+                        .plate_background
+                        .as_ref()
+                        .map_or(&flat, |b| &b.crops[c]);
+                    let (image, ts) = shoot(camera, background)?;
                     let to_plate = crop.crop_to_plate(size);
                     let j = to_plate.jacobian();
                     let lin = |d: &[f64; 2]| {
@@ -399,11 +573,15 @@ impl LandmarkBlock {
                     };
                     match ts {
                         None => {
-                            let lm = net.run(&image).map_err(|e| self.err_landmarks(e))?;
+                            let lm = self
+                                .timed(true, || net.run(&image))
+                                .map_err(|e| self.err_landmarks(e))?;
                             (lm.points.iter().map(|&q| to_plate.apply(q)).collect(), None)
                         }
                         Some(ts) => {
-                            let jvp = net.jvp(&image, &ts).map_err(|e| self.err_landmarks(e))?;
+                            let jvp = self
+                                .timed(true, || net.jvp(&image, &ts))
+                                .map_err(|e| self.err_landmarks(e))?;
                             (
                                 jvp.value
                                     .points
@@ -456,11 +634,49 @@ impl LandmarkBlock {
                 }
             }
         }
-        let m = 2 * self.active.len();
+        // Residual pairs: each active landmark, then each contour edge; each pair robustified on
+        // its own as g(r) = sqrt(rho(|r|^2)) r / |r|, so that |g|^2 = rho and the solver's cost
+        // stays the robust cost.
+        let n_sel_total: usize = self
+            .sizes
+            .iter()
+            .zip(want)
+            .filter(|(_, w)| **w)
+            .map(|(n, _)| *n)
+            .sum();
+        let pairs = self.active.len() + self.edges.len();
+        let m = 2 * pairs;
         let mut residuals = Vec::with_capacity(m);
-        for &(i, s) in &self.active {
-            residuals.push(s * (landmarks[i][0] - obs.targets[i][0]));
-            residuals.push(s * (landmarks[i][1] - obs.targets[i][1]));
+        // Row-major m x n_sel_total over the wanted blocks' columns.
+        let mut jac_all = vec![0.0; m * n_sel_total];
+        let mut push_pair = |k: usize, r: [f64; 2], dr: &dyn Fn(usize) -> [f64; 2]| {
+            let (g, dg) = robust_pair(&self.landmark_loss, r);
+            residuals.push(g[0]);
+            residuals.push(g[1]);
+            for col in 0..n_sel_total {
+                let d = dr(col);
+                jac_all[(2 * k) * n_sel_total + col] = dg[0][0] * d[0] + dg[0][1] * d[1];
+                jac_all[(2 * k + 1) * n_sel_total + col] = dg[1][0] * d[0] + dg[1][1] * d[1];
+            }
+        };
+        for (k, &(i, s)) in self.active.iter().enumerate() {
+            let r = [
+                s * (landmarks[i][0] - obs.targets[i][0]),
+                s * (landmarks[i][1] - obs.targets[i][1]),
+            ];
+            push_pair(k, r, &|col| [s * d[col][i][0], s * d[col][i][1]]);
+        }
+        for (e, &(i, j, s)) in self.edges.iter().enumerate() {
+            let r = [
+                s * ((landmarks[j][0] - landmarks[i][0]) - (obs.targets[j][0] - obs.targets[i][0])),
+                s * ((landmarks[j][1] - landmarks[i][1]) - (obs.targets[j][1] - obs.targets[i][1])),
+            ];
+            push_pair(self.active.len() + e, r, &|col| {
+                [
+                    s * (d[col][j][0] - d[col][i][0]),
+                    s * (d[col][j][1] - d[col][i][1]),
+                ]
+            });
         }
         let mut jacobians = Vec::with_capacity(self.sizes.len());
         let mut offset = 0;
@@ -470,12 +686,10 @@ impl LandmarkBlock {
                 continue;
             }
             let mut jac = vec![0.0; m * n];
-            for (k, &(i, s)) in self.active.iter().enumerate() {
-                for c in 0..n {
-                    let dp = d[offset + c][i];
-                    jac[(2 * k) * n + c] = s * dp[0];
-                    jac[(2 * k + 1) * n + c] = s * dp[1];
-                }
+            for row in 0..m {
+                jac[row * n..(row + 1) * n].copy_from_slice(
+                    &jac_all[row * n_sel_total + offset..row * n_sel_total + offset + n],
+                );
             }
             offset += n;
             jacobians.push(Some(jac));
@@ -499,9 +713,63 @@ fn window(crop: &FaceCrop, size: usize) -> CropWindow {
     }
 }
 
+/// The robust map of one residual pair, `g(r) = sqrt(rho(|r|^2)) r / |r|`, and `dg/dr`.
+/// `|g|^2 = rho(|r|^2)`; for the trivial loss `g = r`.
+pub(crate) fn robust_pair(loss: &Loss, r: [f64; 2]) -> ([f64; 2], [[f64; 2]; 2]) {
+    if loss.is_trivial() {
+        return (r, [[1.0, 0.0], [0.0, 1.0]]);
+    }
+    let s = r[0] * r[0] + r[1] * r[1];
+    let [rho, rho1, _] = loss.evaluate(s);
+    if s < 1e-300 {
+        let k = rho1.max(0.0).sqrt();
+        return ([k * r[0], k * r[1]], [[k, 0.0], [0.0, k]]);
+    }
+    // phi(s) = sqrt(rho / s): g = phi r, dg/dr = phi I + 2 phi'(s) r r^T.
+    let phi = (rho / s).max(0.0).sqrt();
+    let dphi = (rho1 * s - rho) / (2.0 * s * s * phi.max(1e-300));
+    let g = [phi * r[0], phi * r[1]];
+    let dg = [
+        [phi + 2.0 * dphi * r[0] * r[0], 2.0 * dphi * r[0] * r[1]],
+        [2.0 * dphi * r[1] * r[0], phi + 2.0 * dphi * r[1] * r[1]],
+    ];
+    (g, dg)
+}
+
+/// Resamples `image` through a crop window (bilinear, clamped at the border): the plate as the
+/// crop camera sees it.
+fn resample_window(image: &crate::render::RgbImage, w: &CropWindow) -> crate::render::RgbImage {
+    let n = w.resolution;
+    let (iw, ih) = (image.width as i64, image.height as i64);
+    let at = |x: i64, y: i64| image.pixels[(y.clamp(0, ih - 1) * iw + x.clamp(0, iw - 1)) as usize];
+    let pixels = (0..n * n)
+        .map(|k| {
+            let q = w.to_frame(&Vector2::new((k % n) as f64, (k / n) as f64));
+            let (x0, y0) = (q.x.floor(), q.y.floor());
+            let (fx, fy) = (q.x - x0, q.y - y0);
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            let (a, b, c, d) = (
+                at(x0, y0),
+                at(x0 + 1, y0),
+                at(x0, y0 + 1),
+                at(x0 + 1, y0 + 1),
+            );
+            std::array::from_fn(|ch| {
+                (a[ch] * (1.0 - fx) + b[ch] * fx) * (1.0 - fy)
+                    + (c[ch] * (1.0 - fx) + d[ch] * fx) * fy
+            })
+        })
+        .collect();
+    crate::render::RgbImage {
+        width: n,
+        height: n,
+        pixels,
+    }
+}
+
 impl CostFunction for LandmarkBlock {
     fn num_residuals(&self) -> usize {
-        2 * self.active.len()
+        2 * (self.active.len() + self.edges.len())
     }
 
     fn parameter_block_sizes(&self) -> &[usize] {

@@ -6,6 +6,7 @@
 //! - [`encode`]: how linear-light images (plates, renders) become network pixel values, with the
 //!   derivative that carries render tangents along.
 //! - [`weights`]: per-landmark weights (interior landmarks over the mask's rim).
+//! - [`prior`]: quadratic priors and L2 regularisers on parameter blocks.
 //! - [`landmark`]: [`LandmarkBlock`], one residual block per (camera, frame):
 //!   `r = N(F(p)) - N(F*)` in plate pixels, Jacobian by the network's JVP of the render's
 //!   tangent images, implementing [`crate::solver::CostFunction`].
@@ -65,14 +66,17 @@
 pub mod encode;
 pub mod landmark;
 pub mod observation;
+pub mod prior;
 pub mod weights;
 
 pub use landmark::{
-    Appearance, LandmarkBlock, LandmarkBlockEval, RenderPath, RigBlock, RigBlocks, SharedNetwork,
+    Appearance, EvalTimes, LandmarkBlock, LandmarkBlockEval, RenderPath, RigBlock, RigBlocks,
+    SharedNetwork,
 };
 pub use observation::{
     CropJitter, ObserveOptions, PlateObservation, observe_plate, observe_plate_linear,
 };
+pub use prior::PriorBlock;
 pub use weights::{FACEMESH_FACE_OVAL, LandmarkWeights};
 
 use std::path::PathBuf;

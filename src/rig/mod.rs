@@ -339,6 +339,23 @@ impl Rig {
         })
     }
 
+    /// The same rig with other texture coordinates (one per vertex, [0, 1]^2, v up), e.g. a
+    /// solve's texture layout that gives the mouth interior and the teeth their own texels.
+    pub fn with_uvs(mut self, uvs: Vec<Vector2<f64>>) -> Result<Self, RigError> {
+        if uvs.len() != self.neutral.len() || uvs.iter().any(|u| !u.iter().all(|v| v.is_finite())) {
+            return Err(RigError::Invalid {
+                rig: self.name.clone(),
+                message: format!(
+                    "{} texture coordinates for {} vertices (or not finite)",
+                    uvs.len(),
+                    self.neutral.len()
+                ),
+            });
+        }
+        self.uvs = Some(uvs);
+        Ok(self)
+    }
+
     /// Loads `demo`, a rig directory (with rig.toml), a rig.toml, or a .glb/.gltf file.
     pub fn load(spec: &str) -> Result<Self, RigError> {
         if spec == "demo" {

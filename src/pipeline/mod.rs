@@ -1,0 +1,881 @@
+//! `facesolve solve`: the head pose, jaw and blendshape curves of every frame of a shoot
+//! (Bao et al. Sec. 3, 4, 5, 8.1, 8.2, 8.4 on calibrated multi-camera capture). The "results"
+//! room of docs/architecture.md; docs/pipeline.md describes the schedule and the run directory.
+//!
+//! Data flow, one file per step:
+//! - [`camera`]: a shoot camera, its undistortion and the undistorted pinhole;
+//! - [`cache`]: plate observations (detector, crop, landmark targets) cached in the run;
+//! - [`groups`]: the stages' landmark groups, from the rig's jaw weights and regions;
+//! - [`pnp`]: the PnP baseline, which also starts the first frame;
+//! - [`appearance`]: texture and lighting fitted on a near-neutral frame;
+//! - [`stages`]: the per-frame schedule of Dogleg problems;
+//! - [`overlay`]: render-over-plate pictures with landmark correspondences;
+//! - [`run`]: the run directory's files, written atomically, resumable.
+
+pub mod appearance;
+pub mod cache;
+pub mod camera;
+pub mod groups;
+pub mod overlay;
+pub mod pnp;
+pub mod run;
+pub mod stages;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use facesolve_cameras::{LinearImage, Shoot};
+use serde::{Deserialize, Serialize};
+
+use crate::energies::{
+    Appearance, CropJitter, EnergyError, LandmarkWeights, ObserveOptions, PlateObservation,
+    SharedNetwork, observe_plate_linear,
+};
+use crate::networks::detector::FaceDetector;
+use crate::networks::engine::Network;
+use crate::networks::landmarks::FaceMeshLandmarks;
+use crate::networks::store::{ModelId, ModelStore};
+use crate::render::MeshTopology;
+use crate::rig::{Pose, Rig, RigParams};
+use appearance::{AppearanceOptions, AppearanceRecord, AppearanceView, FittedAppearance};
+use cache::{CachedObservation, ObservationCache, ObservationKey, Outcome, StoredObservation};
+use camera::SolveCamera;
+use groups::LandmarkGroups;
+use pnp::{LandmarkModel, PnpView};
+use run::{FrameRecord, ParamsRecord, RunDir, write_atomic};
+use stages::{FrameSolver, FrameView, StageRecord, StageSettings};
+
+/// What went wrong, naming the file, camera or frame.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error("{}: {message}", path.display())]
+    File { path: PathBuf, message: String },
+    #[error("camera '{camera}': {message}")]
+    Camera { camera: String, message: String },
+    #[error("camera '{camera}' frame {frame}: plate {}: {message}", path.display())]
+    Plate {
+        camera: String,
+        frame: i64,
+        path: PathBuf,
+        message: String,
+    },
+    #[error(transparent)]
+    Energy(#[from] EnergyError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The solve's settings (recorded in `RUN/settings.json`; a rerun must use the same).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SolveSettings {
+    pub stages: StageSettings,
+    /// Fit a texture and per-camera lighting on a near-neutral frame (else the rig's own
+    /// procedural albedo and a fixed light).
+    pub fit_appearance: bool,
+    pub appearance: AppearanceOptions,
+    /// Landmarks averaged over an n x n grid of crops one crop pixel apart (1: none).
+    pub crop_jitter: usize,
+    /// Frames whose landmark network presence is lower are failed.
+    pub min_presence: f64,
+    /// Every frame from the full schedule and its own PnP start (no warm start).
+    pub cold_every_frame: bool,
+}
+
+impl Default for SolveSettings {
+    fn default() -> Self {
+        Self {
+            stages: StageSettings::default(),
+            fit_appearance: true,
+            appearance: AppearanceOptions::default(),
+            crop_jitter: 1,
+            min_presence: 0.5,
+            cold_every_frame: false,
+        }
+    }
+}
+
+/// One `facesolve solve` invocation.
+#[derive(Clone, Debug)]
+pub struct SolveRequest {
+    pub shoot: PathBuf,
+    pub out: PathBuf,
+    /// Cameras to use (all of the manifest's when `None`).
+    pub cameras: Option<Vec<String>>,
+    /// Inclusive frame range (the manifest's when `None`).
+    pub frames: Option<(i64, i64)>,
+    /// Frames to draw overlays of.
+    pub overlays: Vec<i64>,
+    /// Only assemble the run's tracks from its finished frames.
+    pub merge_only: bool,
+    /// Frame chunks solved in parallel (each chunk's first frame starts cold).
+    pub jobs: usize,
+    pub settings: SolveSettings,
+    pub progress: bool,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct SolveOutcome {
+    pub solved: usize,
+    pub failed: usize,
+    /// Frames found finished and kept.
+    pub kept: usize,
+    /// Frames of the shoot without a record yet (other processes' ranges).
+    pub missing: usize,
+    pub seconds: f64,
+}
+
+/// Everything the frames share.
+struct Context {
+    shoot: Shoot,
+    cameras: Vec<SolveCamera>,
+    detector: FaceDetector<Network>,
+    network: SharedNetwork,
+    models_sha256: Vec<String>,
+    solver: FrameSolver,
+    base_appearance: Appearance,
+    observe: ObserveOptions,
+    cache: ObservationCache,
+    landmark_model: Option<LandmarkModel>,
+    settings: SolveSettings,
+}
+
+/// A camera's plate at a frame: the observation or why there is none, and the plate.
+struct Observed {
+    observation: Result<PlateObservation, String>,
+    plate: Arc<LinearImage>,
+}
+
+impl Context {
+    fn observe(&self, c: usize, frame: i64) -> Result<Observed, PipelineError> {
+        let cam = &self.cameras[c];
+        let path =
+            cam.plate_path(&self.shoot.cameras, frame)
+                .ok_or_else(|| PipelineError::Camera {
+                    camera: cam.name().into(),
+                    message: "has no plates in the manifest".into(),
+                })?;
+        if !path.is_file() {
+            return Err(PipelineError::Plate {
+                camera: cam.name().into(),
+                frame,
+                path,
+                message: "missing".into(),
+            });
+        }
+        let plate = Arc::new(cam.undistorted_plate(&self.shoot.cameras, frame)?);
+        let key = ObservationKey::new(
+            &path,
+            self.models_sha256.clone(),
+            &cam.pinhole,
+            &self.observe,
+        )?;
+        if let Some(entry) = self.cache.get(cam.name(), frame, &key)? {
+            let observation = match entry.outcome {
+                Outcome::Observed(o) => o
+                    .to_observation(cam.name(), frame, &path)
+                    .ok_or_else(|| PipelineError::File {
+                        path: self.cache.path(cam.name(), frame),
+                        message: "cached observation has no crop or landmarks".into(),
+                    })
+                    .map(Ok)?,
+                Outcome::Failed(m) => Err(m),
+            };
+            return Ok(Observed { observation, plate });
+        }
+        let observation = match observe_plate_linear(
+            &self.detector,
+            self.network.as_ref(),
+            &plate,
+            cam.name(),
+            frame,
+            &self.observe,
+        ) {
+            Ok(o) => Ok(o.with_plate_path(&path)),
+            Err(e @ (EnergyError::NoFace { .. } | EnergyError::LowPresence { .. })) => {
+                Err(e.at_plate(&path).to_string())
+            }
+            Err(e) => return Err(e.into()),
+        };
+        self.cache.put(&CachedObservation {
+            key,
+            camera: cam.name().into(),
+            frame,
+            plate: path,
+            outcome: match &observation {
+                Ok(o) => Outcome::Observed(StoredObservation::from_observation(o)),
+                Err(m) => Outcome::Failed(m.clone()),
+            },
+        })?;
+        Ok(Observed { observation, plate })
+    }
+
+    fn rig_names(&self) -> &[String] {
+        self.solver.rig.blendshape_names()
+    }
+
+    fn pnp(&self, views: &[FrameView]) -> Option<pnp::PnpFit> {
+        let model = self.landmark_model.as_ref()?;
+        let pv: Vec<PnpView> = views
+            .iter()
+            .map(|v| PnpView {
+                camera: &v.pinhole,
+                observation: &v.observation,
+            })
+            .collect();
+        match pnp::pnp_joint(model, &pv) {
+            Ok(fit) => Some(fit),
+            Err(e) => {
+                tracing::warn!("PnP failed: {e}");
+                None
+            }
+        }
+    }
+
+    /// The rig facing the reference camera: the manifest's forward-facing default.
+    fn default_start(&self) -> RigParams {
+        let mut p = self.solver.rig.neutral_params();
+        p.pose = Pose::facing_camera(0.9);
+        p
+    }
+}
+
+fn models_sha256(store: &ModelStore) -> Result<Vec<String>, PipelineError> {
+    let manifest = store
+        .manifest()
+        .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    ModelId::ALL
+        .iter()
+        .map(|id| {
+            manifest
+                .models
+                .get(id.stem())
+                .map(|e| e.onnx_sha256.clone())
+                .ok_or_else(|| {
+                    PipelineError::Invalid(format!(
+                        "model {} is not fetched; run `facesolve models fetch`",
+                        id.name()
+                    ))
+                })
+        })
+        .collect()
+}
+
+fn sha256_of(path: &Path) -> String {
+    crate::networks::store::sha256_file(path).unwrap_or_else(|e| format!("unreadable: {e}"))
+}
+
+/// Solves a shoot into `request.out` (docs/pipeline.md).
+pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
+    let started = Instant::now();
+    let shoot = Shoot::read(&request.shoot).map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    let manifest_path = request.shoot.clone();
+    let all: Vec<String> = shoot
+        .manifest
+        .camera
+        .iter()
+        .map(|c| c.name.clone())
+        .collect();
+    let names = match &request.cameras {
+        None => all.clone(),
+        Some(list) => {
+            for n in list {
+                if !all.contains(n) {
+                    return Err(PipelineError::File {
+                        path: manifest_path,
+                        message: format!("names no camera '{n}' (it has {})", all.join(", ")),
+                    });
+                }
+            }
+            list.clone()
+        }
+    };
+    if names.is_empty() {
+        return Err(PipelineError::Invalid("no cameras selected".into()));
+    }
+    let (first, last) = (
+        shoot.manifest.shoot.first_frame,
+        shoot.manifest.shoot.last_frame,
+    );
+    let (a, b) = request.frames.unwrap_or((first, last));
+    if a > b || a < first || b > last {
+        return Err(PipelineError::File {
+            path: manifest_path,
+            message: format!("frames {a}-{b} are outside the shoot's {first}-{last}"),
+        });
+    }
+    let run = RunDir::new(&request.out);
+    std::fs::create_dir_all(&run.root).map_err(|e| PipelineError::File {
+        path: run.root.clone(),
+        message: e.to_string(),
+    })?;
+    let settings_record = serde_json::json!({
+        "manifest_sha256": sha256_of(&request.shoot),
+        "rig": shoot.manifest.rig.spec,
+        "cameras": names,
+        "settings": request.settings,
+    });
+    run.check_settings(&settings_record)?;
+    if request.merge_only {
+        let (records, missing) = collect_records(&run, first, last)?;
+        assemble(
+            &run,
+            &shoot,
+            &request.shoot,
+            &names,
+            &records,
+            &request.settings,
+        )?;
+        return Ok(SolveOutcome {
+            solved: records.values().filter(|r| r.params.is_some()).count(),
+            failed: records.values().filter(|r| r.params.is_none()).count(),
+            kept: records.len(),
+            missing,
+            seconds: started.elapsed().as_secs_f64(),
+        });
+    }
+    let ctx = load_context(shoot, &names, &run, &request.settings)?;
+    let appearances = appearance_for_run(&ctx, &run)?;
+    let frames: Vec<i64> = (a..=b).collect();
+    let jobs = request.jobs.max(1).min(frames.len());
+    let chunk = frames.len().div_ceil(jobs);
+    let bar = request
+        .progress
+        .then(|| crate::progress::bar(frames.len() as u64, "solve"));
+    let counts = std::sync::Mutex::new((0usize, 0usize, 0usize));
+    let results: Vec<Result<(), PipelineError>> = std::thread::scope(|s| {
+        let handles: Vec<_> = frames
+            .chunks(chunk)
+            .map(|range| {
+                let ctx = &ctx;
+                let run = &run;
+                let bar = bar.as_ref();
+                let appearances = &appearances;
+                let counts = &counts;
+                s.spawn(move || {
+                    solve_chunk(ctx, run, range, appearances, &request.overlays, bar, counts)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(PipelineError::Invalid("a solve thread panicked".into()))
+                })
+            })
+            .collect()
+    });
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    for r in results {
+        r?;
+    }
+    let (solved, failed, kept) = *counts.lock().expect("counts");
+    let (records, missing) = collect_records(&run, first, last)?;
+    if missing == 0 {
+        assemble(
+            &run,
+            &ctx.shoot,
+            &request.shoot,
+            &names,
+            &records,
+            &request.settings,
+        )?;
+    } else {
+        tracing::info!(
+            missing,
+            "frames of the shoot not solved yet; the last process (or --merge) assembles solved.json"
+        );
+    }
+    Ok(SolveOutcome {
+        solved,
+        failed,
+        kept,
+        missing,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn load_context(
+    shoot: Shoot,
+    names: &[String],
+    run: &RunDir,
+    settings: &SolveSettings,
+) -> Result<Context, PipelineError> {
+    let store = ModelStore::open_default().map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    let models_sha256 = models_sha256(&store)?;
+    let detector = FaceDetector::load(&store).map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    let network: SharedNetwork = Arc::new(
+        FaceMeshLandmarks::load(&store).map_err(|e| PipelineError::Invalid(e.to_string()))?,
+    );
+    let spec = &shoot.manifest.rig.spec;
+    let spec_path = if spec == "demo" {
+        spec.clone()
+    } else {
+        shoot.resolve(Path::new(spec)).display().to_string()
+    };
+    let rig =
+        Rig::load(&spec_path).map_err(|e| PipelineError::Invalid(format!("rig {spec}: {e}")))?;
+    let base_appearance = Appearance::for_rig(&rig, nalgebra::Vector3::new(0.3, -0.5, -1.0));
+    let rig = if settings.fit_appearance {
+        appearance::texture_rig(&rig)?
+    } else {
+        rig
+    };
+    let interior = LandmarkWeights::facemesh_interior_over_rim(0.25);
+    let landmark_model = LandmarkModel::canonical(rig.neutral(), &interior);
+    let groups = LandmarkGroups::new(&rig);
+    let topology = Arc::new(MeshTopology::new(rig.triangles()));
+    let cameras = names
+        .iter()
+        .map(|n| {
+            let cam = shoot
+                .cameras
+                .get(n)
+                .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+            SolveCamera::new(cam)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let observe = ObserveOptions {
+        jitter: CropJitter::grid(settings.crop_jitter.max(1), 1.0),
+        min_presence: settings.min_presence,
+        ..Default::default()
+    };
+    Ok(Context {
+        shoot,
+        cameras,
+        detector,
+        network: network.clone(),
+        models_sha256,
+        solver: FrameSolver {
+            rig: Arc::new(rig),
+            topology,
+            network,
+            groups,
+            settings: settings.stages.clone(),
+        },
+        base_appearance,
+        observe,
+        cache: ObservationCache::new(&run.root),
+        landmark_model,
+        settings: settings.clone(),
+    })
+}
+
+/// The views of one frame (cameras with an observation) and the cameras without one.
+fn frame_views(
+    ctx: &Context,
+    frame: i64,
+    appearances: &[Arc<Appearance>],
+) -> Result<(Vec<FrameView>, Vec<(String, String)>), PipelineError> {
+    let mut views = Vec::new();
+    let mut failures = Vec::new();
+    for (c, cam) in ctx.cameras.iter().enumerate() {
+        let o = ctx.observe(c, frame)?;
+        match o.observation {
+            Ok(observation) => views.push(FrameView {
+                camera: cam.name().into(),
+                pinhole: cam.pinhole,
+                observation,
+                plate: o.plate,
+                appearance: appearances[c].clone(),
+            }),
+            Err(reason) => failures.push((cam.name().to_string(), reason)),
+        }
+    }
+    Ok((views, failures))
+}
+
+/// A near-neutral frame: mouth closed and facing the cameras, seen by every camera. Scored on
+/// the plate landmarks (lip gap and nose offset, relative to the eye distance) of up to eight
+/// frames spread over the shoot.
+fn choose_appearance_frame(ctx: &Context) -> Result<i64, PipelineError> {
+    if let Some(f) = ctx.shoot.manifest.solve.appearance_frame {
+        return Ok(f);
+    }
+    let (first, last) = (
+        ctx.shoot.manifest.shoot.first_frame,
+        ctx.shoot.manifest.shoot.last_frame,
+    );
+    let n = (last - first + 1) as usize;
+    let step = n.div_ceil(8).max(1);
+    let mut best: Option<(f64, i64)> = None;
+    for f in (first..=last).step_by(step) {
+        let mut score = 0.0;
+        let mut ok = true;
+        for c in 0..ctx.cameras.len() {
+            match ctx.observe(c, f)?.observation {
+                Ok(o) => {
+                    let t = &o.targets;
+                    let d = |a: usize, b: usize| (t[a][0] - t[b][0]).hypot(t[a][1] - t[b][1]);
+                    let iod = d(33, 263).max(1.0);
+                    let mid_x = 0.5 * (t[33][0] + t[263][0]);
+                    score += d(13, 14) / iod + ((t[1][0] - mid_x) / iod).abs();
+                }
+                Err(_) => ok = false,
+            }
+        }
+        if ok && best.is_none_or(|(s, _)| score < s) {
+            best = Some((score, f));
+        }
+    }
+    best.map(|b| b.1).ok_or_else(|| {
+        PipelineError::Invalid(
+            "no sampled frame has a face in every camera to fit the appearance on; set \
+             [solve] appearance_frame in the manifest"
+                .into(),
+        )
+    })
+}
+
+/// The per-camera appearances of the run: fitted once and stored in RUN (so every chunk and
+/// rerun uses the same), or the procedural one when fitting is off.
+fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>>, PipelineError> {
+    let base = Arc::new(ctx.base_appearance.clone());
+    if !ctx.settings.fit_appearance {
+        return Ok(vec![base; ctx.cameras.len()]);
+    }
+    let json = run.root.join("appearance.json");
+    let raw = run.root.join("appearance_texture.f32");
+    let names: Vec<String> = ctx.cameras.iter().map(|c| c.name().to_string()).collect();
+    if json.is_file() {
+        let text = std::fs::read_to_string(&json).map_err(|e| PipelineError::File {
+            path: json.clone(),
+            message: e.to_string(),
+        })?;
+        let rec: AppearanceRecord =
+            serde_json::from_str(&text).map_err(|e| PipelineError::File {
+                path: json.clone(),
+                message: format!("unreadable ({e}); delete it to fit the appearance again"),
+            })?;
+        let bytes = std::fs::read(&raw).map_err(|e| PipelineError::File {
+            path: raw.clone(),
+            message: e.to_string(),
+        })?;
+        let texture =
+            appearance::texture_from_bytes(rec.texture_size, &bytes).ok_or_else(|| {
+                PipelineError::File {
+                    path: raw.clone(),
+                    message: format!("is not a {0}x{0} RGB f32 texture", rec.texture_size),
+                }
+            })?;
+        if rec.cameras != names || rec.lighting.len() != names.len() {
+            return Err(PipelineError::File {
+                path: json,
+                message: "was fitted for other cameras".into(),
+            });
+        }
+        let fitted = FittedAppearance {
+            texture,
+            lighting: rec
+                .lighting
+                .iter()
+                .map(|l| crate::render::ShLighting {
+                    coefficients: l.clone().try_into().unwrap_or([[0.0; 3]; 9]),
+                })
+                .collect(),
+            rms_before: rec.rms_before,
+            rms_after: rec.rms_after,
+        };
+        return Ok((0..names.len())
+            .map(|c| Arc::new(fitted.for_camera(c, &ctx.base_appearance)))
+            .collect());
+    }
+    let frame = choose_appearance_frame(ctx)?;
+    let _span = tracing::info_span!("appearance", frame).entered();
+    let procedural = vec![base.clone(); ctx.cameras.len()];
+    let (views, failures) = frame_views(ctx, frame, &procedural)?;
+    if !failures.is_empty() {
+        return Err(PipelineError::Invalid(format!(
+            "appearance frame {frame}: {}",
+            failures
+                .iter()
+                .map(|(c, m)| format!("{c}: {m}"))
+                .collect::<Vec<_>>()
+                .join("; ")
+        )));
+    }
+    let mut params = ctx
+        .pnp(&views)
+        .map(|fit| {
+            let mut p = ctx.solver.rig.neutral_params();
+            p.pose = fit.pose;
+            p
+        })
+        .unwrap_or_else(|| ctx.default_start());
+    let rigid: Vec<_> = stages::cold_schedule().into_iter().take(3).collect();
+    let mut fitted = None;
+    let mut views = views;
+    // Pose with the current appearance, then the appearance at that pose; twice, so the pose
+    // the texture is fitted at is no longer biased by the procedural albedo.
+    for _ in 0..2 {
+        let (p, _) = ctx.solver.solve(&views, &params, &rigid, |_| {})?;
+        params = p;
+        let av: Vec<AppearanceView> = views
+            .iter()
+            .map(|v| AppearanceView {
+                camera: v.pinhole,
+                plate: &v.plate,
+            })
+            .collect();
+        let f = appearance::fit_appearance(
+            &ctx.solver.rig,
+            &ctx.solver.topology,
+            &params,
+            &av,
+            &ctx.base_appearance.lighting,
+            ctx.base_appearance.options,
+            &ctx.settings.appearance,
+        )?;
+        for (c, v) in views.iter_mut().enumerate() {
+            v.appearance = Arc::new(f.for_camera(c, &ctx.base_appearance));
+        }
+        fitted = Some(f);
+    }
+    let fitted = fitted.expect("two rounds ran");
+    let rec = AppearanceRecord {
+        frame,
+        cameras: names.clone(),
+        texture_size: fitted.texture.width,
+        lighting: fitted
+            .lighting
+            .iter()
+            .map(|l| l.coefficients.to_vec())
+            .collect(),
+        rms_before: fitted.rms_before,
+        rms_after: fitted.rms_after,
+        options: ctx.settings.appearance.clone(),
+    };
+    let mut png = Vec::new();
+    appearance::texture_png(&fitted.texture)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    write_atomic(&run.root.join("appearance_texture.png"), &png)?;
+    write_atomic(&raw, &appearance::texture_bytes(&fitted.texture))?;
+    write_atomic(
+        &json,
+        (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
+    )?;
+    tracing::info!(
+        frame,
+        rms_before = fitted.rms_before,
+        rms_after = fitted.rms_after,
+        "appearance fitted"
+    );
+    Ok((0..names.len())
+        .map(|c| Arc::new(fitted.for_camera(c, &ctx.base_appearance)))
+        .collect())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn solve_chunk(
+    ctx: &Context,
+    run: &RunDir,
+    frames: &[i64],
+    appearances: &[Arc<Appearance>],
+    overlays: &[i64],
+    bar: Option<&indicatif::ProgressBar>,
+    counts: &std::sync::Mutex<(usize, usize, usize)>,
+) -> Result<(), PipelineError> {
+    let mut previous: Option<RigParams> = None;
+    for &frame in frames {
+        if let Some(rec) = run.read_frame(frame)? {
+            previous = rec.params.as_ref().map(ParamsRecord::params);
+            counts.lock().expect("counts").2 += 1;
+            if let Some(bar) = bar {
+                bar.inc(1);
+            }
+            continue;
+        }
+        let _span = tracing::info_span!("frame", frame).entered();
+        let (views, camera_failures) = frame_views(ctx, frame, appearances)?;
+        let mut rec = FrameRecord {
+            frame,
+            failure: None,
+            cameras: views.iter().map(|v| v.camera.clone()).collect(),
+            camera_failures,
+            start: None,
+            params: None,
+            pnp: None,
+            pnp_median_px: None,
+            stages: Vec::new(),
+        };
+        if views.is_empty() {
+            rec.failure = Some(
+                rec.camera_failures
+                    .iter()
+                    .map(|(c, m)| format!("{c}: {m}"))
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            );
+            previous = None;
+        } else {
+            let names = ctx.rig_names();
+            let pnp = ctx.pnp(&views);
+            if let Some(fit) = &pnp {
+                let mut p = ctx.solver.rig.neutral_params();
+                p.pose = fit.pose;
+                rec.pnp = Some(ParamsRecord::new(&p, names));
+                rec.pnp_median_px = Some(fit.median_px);
+            }
+            let (start, schedule, kind) = match (&previous, ctx.settings.cold_every_frame) {
+                (Some(p), false) => (p.clone(), stages::warm_schedule(), "warm"),
+                _ => {
+                    let mut p = ctx.default_start();
+                    if let Some(fit) = &pnp {
+                        p.pose = fit.pose;
+                    }
+                    (p, stages::cold_schedule(), "cold")
+                }
+            };
+            let (params, records): (RigParams, Vec<StageRecord>) =
+                ctx.solver.solve(&views, &start, &schedule, |stage| {
+                    if let Some(bar) = bar {
+                        bar.set_message(format!("{frame} {stage}"));
+                    }
+                })?;
+            rec.start = Some(kind.into());
+            rec.params = Some(ParamsRecord::new(&params, names));
+            rec.stages = records;
+            if overlays.contains(&frame) {
+                for v in &views {
+                    let path = run
+                        .root
+                        .join("overlays")
+                        .join(&v.camera)
+                        .join(format!("{frame:04}.png"));
+                    overlay::write_overlay(&ctx.solver, v, &params, &path)?;
+                }
+            }
+            previous = Some(params);
+        }
+        run.write_frame(&rec)?;
+        {
+            let mut c = counts.lock().expect("counts");
+            if rec.params.is_some() {
+                c.0 += 1;
+            } else {
+                c.1 += 1;
+            }
+        }
+        if let Some(bar) = bar {
+            bar.inc(1);
+        }
+    }
+    Ok(())
+}
+
+fn collect_records(
+    run: &RunDir,
+    first: i64,
+    last: i64,
+) -> Result<(BTreeMap<i64, FrameRecord>, usize), PipelineError> {
+    let mut records = BTreeMap::new();
+    let mut missing = 0;
+    for f in first..=last {
+        match run.read_frame(f)? {
+            Some(r) => {
+                records.insert(f, r);
+            }
+            None => missing += 1,
+        }
+    }
+    Ok((records, missing))
+}
+
+/// Per-stage totals over the run's frames.
+#[derive(Clone, Debug, Default, Serialize)]
+struct StageTotals {
+    runs: usize,
+    iterations: usize,
+    seconds: f64,
+    network_seconds: f64,
+    render_seconds: f64,
+    linear_algebra_seconds: f64,
+}
+
+fn cpu_features() -> Vec<&'static str> {
+    let mut f = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            f.push("avx512f");
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            f.push("avx2");
+        }
+        if std::is_x86_feature_detected!("fma") {
+            f.push("fma");
+        }
+    }
+    f
+}
+
+/// Writes the tracks and `run.json` from the finished frames.
+fn assemble(
+    run: &RunDir,
+    shoot: &Shoot,
+    manifest: &Path,
+    cameras: &[String],
+    records: &BTreeMap<i64, FrameRecord>,
+    settings: &SolveSettings,
+) -> Result<(), PipelineError> {
+    run::write_tracks(run, records)?;
+    let mut totals: BTreeMap<String, StageTotals> = BTreeMap::new();
+    let mut all = StageTotals::default();
+    for r in records.values() {
+        for s in &r.stages {
+            for t in [totals.entry(s.name.clone()).or_default(), &mut all] {
+                t.runs += 1;
+                t.iterations += s.iterations;
+                t.seconds += s.seconds;
+                t.network_seconds += s.network_seconds;
+                t.render_seconds += s.render_seconds;
+                t.linear_algebra_seconds += s.linear_algebra_seconds;
+            }
+        }
+    }
+    let solved = records.values().filter(|r| r.params.is_some()).count();
+    let camera_frames: usize = records
+        .values()
+        .filter(|r| r.params.is_some())
+        .map(|r| r.cameras.len())
+        .sum();
+    let inputs: Vec<serde_json::Value> = std::iter::once(manifest.to_path_buf())
+        .chain(
+            shoot
+                .manifest
+                .camera
+                .iter()
+                .filter(|c| cameras.contains(&c.name))
+                .map(|c| shoot.resolve(&c.model)),
+        )
+        .map(|p| serde_json::json!({"path": p, "sha256": sha256_of(&p)}))
+        .collect();
+    let failed: Vec<serde_json::Value> = records
+        .values()
+        .filter(|r| r.params.is_none())
+        .map(|r| serde_json::json!({"frame": r.frame, "reason": r.failure}))
+        .collect();
+    let doc = serde_json::json!({
+        "shoot": shoot.manifest.shoot.name,
+        "inputs": inputs,
+        "cameras": cameras,
+        "settings": settings,
+        "frames": records.len(),
+        "solved": solved,
+        "failed": failed,
+        "stages": totals,
+        "total": all,
+        "seconds_per_frame_per_camera": if camera_frames > 0 { all.seconds / camera_frames as f64 } else { 0.0 },
+        "cpu_features": cpu_features(),
+    });
+    write_atomic(
+        &run.root.join("run.json"),
+        (serde_json::to_string_pretty(&doc).expect("serialises") + "\n").as_bytes(),
+    )
+}

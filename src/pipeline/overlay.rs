@@ -1,0 +1,107 @@
+//! Overlays (Bao et al. Fig. 3): the solved render composited half over the undistorted plate,
+//! with the plate's landmarks (green), the render's (red) and a line between each pair.
+
+use std::path::Path;
+
+use super::PipelineError;
+use super::run::write_atomic;
+use super::stages::{FrameSolver, FrameView};
+use crate::energies::{LandmarkBlock, LandmarkWeights, RigBlocks};
+use crate::render::{Background, Renderer, Scene};
+use crate::rig::RigParams;
+
+/// Writes the overlay of `view` at `params` to `path` (PNG, sRGB).
+pub fn write_overlay(
+    solver: &FrameSolver,
+    view: &FrameView,
+    params: &RigParams,
+    path: &Path,
+) -> Result<(), PipelineError> {
+    let invalid = |e: String| PipelineError::Invalid(format!("overlay {}: {e}", path.display()));
+    let plate = &view.plate;
+    let background = Background::Image(crate::render::RgbImage {
+        width: plate.width,
+        height: plate.height,
+        pixels: plate
+            .data
+            .chunks_exact(3)
+            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+            .collect(),
+    });
+    let mesh = solver
+        .rig
+        .evaluate(params)
+        .map_err(|e| invalid(e.to_string()))?;
+    let scene = Scene {
+        mesh: &mesh,
+        topology: &solver.topology,
+        albedo: &view.appearance.albedo,
+        lighting: &view.appearance.lighting,
+        background: &background,
+    };
+    let render = Renderer::new(view.pinhole, view.appearance.options)
+        .render(&scene)
+        .map_err(|e| invalid(e.to_string()))?;
+    let weights = LandmarkWeights::uniform(view.observation.targets.len());
+    let blocks = RigBlocks::rigid();
+    let block = LandmarkBlock::new(
+        solver.rig.clone(),
+        solver.topology.clone(),
+        view.appearance.clone(),
+        solver.network.clone(),
+        view.pinhole,
+        view.observation.clone(),
+        &weights,
+        blocks.clone(),
+        params.clone(),
+    )?
+    .with_plate_background(plate)?;
+    let values = blocks.values(params);
+    let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
+    let eval = block.evaluate_full(&refs, &[false])?;
+    let (w, h) = (plate.width, plate.height);
+    let srgb = |v: f64| {
+        (facesolve_cameras::plate::linear_to_srgb(v.clamp(0.0, 1.0) as f32) * 255.0).round() as u8
+    };
+    let mut img = image::RgbImage::from_fn(w, h, |x, y| {
+        let i = (y * w + x) as usize;
+        let r = render.image().pixels[i];
+        let p = &plate.data[3 * i..3 * i + 3];
+        image::Rgb(std::array::from_fn(|c| srgb(0.5 * (r[c] + p[c] as f64))))
+    });
+    for (t, q) in view.observation.targets.iter().zip(&eval.landmarks) {
+        draw_line(&mut img, *t, *q, [255, 255, 0]);
+    }
+    for (t, q) in view.observation.targets.iter().zip(&eval.landmarks) {
+        dot(&mut img, *t, [0, 255, 0]);
+        dot(&mut img, *q, [255, 0, 0]);
+    }
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| invalid(e.to_string()))?;
+    write_atomic(path, &png)
+}
+
+fn put(img: &mut image::RgbImage, x: i64, y: i64, c: [u8; 3]) {
+    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
+        img.put_pixel(x as u32, y as u32, image::Rgb(c));
+    }
+}
+
+fn dot(img: &mut image::RgbImage, p: [f64; 2], c: [u8; 3]) {
+    let (x, y) = (p[0].round() as i64, p[1].round() as i64);
+    put(img, x, y, c);
+}
+
+fn draw_line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], c: [u8; 3]) {
+    let n = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).min(4096);
+    for k in 0..=n {
+        let s = if n == 0 { 0.0 } else { k as f64 / n as f64 };
+        put(
+            img,
+            (a[0] + s * (b[0] - a[0])).round() as i64,
+            (a[1] + s * (b[1] - a[1])).round() as i64,
+            c,
+        );
+    }
+}

@@ -1,0 +1,364 @@
+//! The per-frame solve (Bao et al. Sec. 4, 5, 8.1, 8.2): a schedule of stages, each one sparse
+//! Dogleg problem over the rig's parameter blocks with one landmark block per camera.
+//!
+//! A cold start runs every stage: translation from the non-jaw landmarks; rotation and
+//! translation from them (with the contour edge term E2); rigid with the jaw landmarks in; the
+//! jaw opening plus rigid with the mouth weighted up; every jaw parameter; then the jaw and every
+//! blendshape with the L2 regulariser on the weights and a prior tying the head to the rigid
+//! result. A warm start (from the previous frame's result) skips the translation-only and
+//! jaw-landmark rigid stages, which only serve to get the head into the basin.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use facesolve_calib::PinholeCamera;
+use facesolve_cameras::LinearImage;
+use serde::{Deserialize, Serialize};
+
+use super::PipelineError;
+use super::groups::LandmarkGroups;
+use crate::energies::{
+    Appearance, EvalTimes, LandmarkBlock, PlateObservation, PriorBlock, RigBlock, RigBlocks,
+    SharedNetwork,
+};
+use crate::render::MeshTopology;
+use crate::rig::{Pose, Rig, RigParams};
+use crate::solver::{Loss, Problem, SolverOptions};
+
+/// One camera's data at one frame.
+pub struct FrameView {
+    pub camera: String,
+    pub pinhole: PinholeCamera,
+    pub observation: PlateObservation,
+    /// The undistorted, linear plate (the render's background).
+    pub plate: Arc<LinearImage>,
+    pub appearance: Arc<Appearance>,
+}
+
+/// Which parameter blocks a stage frees, which landmarks it weights how, and its extra terms.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Stage {
+    pub name: String,
+    pub free: Vec<StageBlock>,
+    /// Weight of the face-oval (rim) landmarks.
+    pub rim_weight: f64,
+    /// Weight of the landmarks that move with the jaw (0: left out).
+    pub jaw_weight: f64,
+    /// Weight of the lip landmarks.
+    pub mouth_weight: f64,
+    /// Weight of the edge term E2 (0: none).
+    pub edge_weight: f64,
+    /// Tie rotation and translation to the rigid stages' result.
+    pub pose_prior: bool,
+    pub max_iterations: usize,
+}
+
+/// The solve's parameter blocks by name (each one [`RigBlock`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageBlock {
+    Rotation,
+    Translation,
+    JawOpen,
+    JawRest,
+    Weights,
+}
+
+impl StageBlock {
+    fn rig_block(self, num_blendshapes: usize) -> RigBlock {
+        match self {
+            StageBlock::Rotation => RigBlock::Rotation,
+            StageBlock::Translation => RigBlock::Translation,
+            StageBlock::JawOpen => RigBlock::JawOpen,
+            StageBlock::JawRest => RigBlock::JawRest,
+            StageBlock::Weights => RigBlock::Weights((0..num_blendshapes).collect()),
+        }
+    }
+}
+
+/// Settings shared by every stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StageSettings {
+    /// Huber scale of each landmark's residual pair, plate pixels.
+    pub huber_px: f64,
+    /// L2 regularisation of the blendshape weights: cost `lambda |w|^2`, in squared pixels.
+    pub weight_lambda: f64,
+    /// Prior sigmas tying the expression stage's head to the rigid result (radians, metres).
+    pub prior_rotation_rad: f64,
+    pub prior_translation_m: f64,
+    /// Stop when an accepted step changes the cost by less than this fraction.
+    pub function_tolerance: f64,
+}
+
+impl Default for StageSettings {
+    fn default() -> Self {
+        Self {
+            huber_px: 3.0,
+            weight_lambda: 25.0,
+            prior_rotation_rad: 0.25f64.to_radians(),
+            prior_translation_m: 1e-3,
+            function_tolerance: 1e-4,
+        }
+    }
+}
+
+fn stage(
+    name: &str,
+    free: &[StageBlock],
+    jaw_weight: f64,
+    mouth_weight: f64,
+    edge_weight: f64,
+    pose_prior: bool,
+    max_iterations: usize,
+) -> Stage {
+    Stage {
+        name: name.into(),
+        free: free.to_vec(),
+        rim_weight: 0.25,
+        jaw_weight,
+        mouth_weight,
+        edge_weight,
+        pose_prior,
+        max_iterations,
+    }
+}
+
+use StageBlock::*;
+
+/// Every stage, from the forward-facing or PnP start.
+pub fn cold_schedule() -> Vec<Stage> {
+    vec![
+        stage("translation", &[Translation], 0.0, 1.0, 0.0, false, 6),
+        stage("rigid", &[Rotation, Translation], 0.0, 1.0, 0.5, false, 10),
+        stage(
+            "rigid_jaw",
+            &[Rotation, Translation],
+            0.3,
+            1.0,
+            0.5,
+            false,
+            6,
+        ),
+        stage(
+            "jaw_open",
+            &[Rotation, Translation, JawOpen],
+            1.0,
+            4.0,
+            0.5,
+            false,
+            8,
+        ),
+        stage(
+            "jaw",
+            &[Rotation, Translation, JawOpen, JawRest],
+            1.0,
+            2.0,
+            0.5,
+            false,
+            6,
+        ),
+        expression_stage(),
+    ]
+}
+
+/// From the previous frame's result.
+pub fn warm_schedule() -> Vec<Stage> {
+    vec![
+        stage("rigid", &[Rotation, Translation], 0.0, 1.0, 0.5, false, 6),
+        stage(
+            "jaw_open",
+            &[Rotation, Translation, JawOpen],
+            1.0,
+            4.0,
+            0.5,
+            false,
+            6,
+        ),
+        expression_stage(),
+    ]
+}
+
+fn expression_stage() -> Stage {
+    stage(
+        "expression",
+        &[Rotation, Translation, JawOpen, JawRest, Weights],
+        1.0,
+        2.0,
+        0.5,
+        true,
+        10,
+    )
+}
+
+/// What one stage did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub name: String,
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    pub iterations: usize,
+    pub accepted: usize,
+    pub termination: String,
+    /// Wall time of the stage.
+    pub seconds: f64,
+    /// CPU time in the landmark network (forward and JVP), rendering, and the solver's linear
+    /// algebra (normal equations and linear solves).
+    pub network_seconds: f64,
+    pub render_seconds: f64,
+    pub linear_algebra_seconds: f64,
+}
+
+/// What every frame's solve shares.
+pub struct FrameSolver {
+    pub rig: Arc<Rig>,
+    pub topology: Arc<MeshTopology>,
+    pub network: SharedNetwork,
+    pub groups: LandmarkGroups,
+    pub settings: StageSettings,
+}
+
+impl FrameSolver {
+    /// Runs `schedule` from `start` over `views`; returns the parameters and the stage records.
+    pub fn solve(
+        &self,
+        views: &[FrameView],
+        start: &RigParams,
+        schedule: &[Stage],
+        mut on_stage: impl FnMut(&str),
+    ) -> Result<(RigParams, Vec<StageRecord>), PipelineError> {
+        let mut params = start.clone();
+        let mut records = Vec::new();
+        let mut rigid: Option<Pose> = None;
+        for s in schedule {
+            on_stage(&s.name);
+            if s.pose_prior && rigid.is_none() {
+                rigid = Some(params.pose);
+            }
+            let record = self.solve_stage(views, &mut params, s, rigid.as_ref())?;
+            tracing::debug!(stage = %s.name, cost = record.final_cost, "stage done");
+            if !s
+                .free
+                .iter()
+                .any(|b| matches!(b, JawOpen | JawRest | Weights))
+            {
+                rigid = Some(params.pose);
+            }
+            records.push(record);
+        }
+        Ok((params, records))
+    }
+
+    fn solve_stage(
+        &self,
+        views: &[FrameView],
+        params: &mut RigParams,
+        stage: &Stage,
+        rigid: Option<&Pose>,
+    ) -> Result<StageRecord, PipelineError> {
+        let start = Instant::now();
+        let k = self.rig.blendshapes().len();
+        let all = [Rotation, Translation, JawOpen, JawRest, Weights];
+        let used: Vec<StageBlock> = all.into_iter().filter(|b| *b != Weights || k > 0).collect();
+        let blocks = RigBlocks(used.iter().map(|b| b.rig_block(k)).collect());
+        let mut problem = Problem::new();
+        let ids: Vec<_> = blocks
+            .values(params)
+            .iter()
+            .map(|v| problem.add_parameter_block(v))
+            .collect();
+        let invalid = |e: crate::solver::SolverError| PipelineError::Invalid(e.to_string());
+        for (b, id) in used.iter().zip(&ids) {
+            if !stage.free.contains(b) {
+                problem.set_parameter_block_constant(*id).map_err(invalid)?;
+            }
+            let (lo, hi): (f64, f64) = match b {
+                Weights => (0.0, 1.0),
+                JawOpen => (-3f64.to_radians(), 35f64.to_radians()),
+                _ => continue,
+            };
+            let n = problem.parameters(*id).len();
+            problem
+                .set_bounds(*id, &vec![lo; n], &vec![hi; n])
+                .map_err(invalid)?;
+        }
+        let weights = self
+            .groups
+            .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight);
+        let times = Arc::new(EvalTimes::default());
+        for v in views {
+            let mut block = LandmarkBlock::new(
+                self.rig.clone(),
+                self.topology.clone(),
+                v.appearance.clone(),
+                self.network.clone(),
+                v.pinhole,
+                v.observation.clone(),
+                &weights,
+                blocks.clone(),
+                params.clone(),
+            )?
+            .with_plate_background(&v.plate)?
+            .with_landmark_loss(Loss::Huber(self.settings.huber_px))
+            .with_times(times.clone());
+            if stage.edge_weight > 0.0 {
+                block = block.with_edges(&self.groups.edges, stage.edge_weight);
+            }
+            problem
+                .add_residual_block(block, Loss::Trivial, &ids)
+                .map_err(invalid)?;
+        }
+        if stage.pose_prior
+            && let Some(rigid) = rigid
+        {
+            let s = &self.settings;
+            let rot = PriorBlock::new(
+                rigid.rotation.as_array().to_vec(),
+                &[s.prior_rotation_rad; 3],
+            );
+            let trans = PriorBlock::new(
+                rigid.translation.iter().copied().collect(),
+                &[s.prior_translation_m; 3],
+            );
+            if let (Some(rot), Some(trans)) = (rot, trans) {
+                problem
+                    .add_residual_block(rot, Loss::Trivial, &[ids[0]])
+                    .map_err(invalid)?;
+                problem
+                    .add_residual_block(trans, Loss::Trivial, &[ids[1]])
+                    .map_err(invalid)?;
+            }
+        }
+        if k > 0
+            && stage.free.contains(&Weights)
+            && let Some(l2) = PriorBlock::l2(k, self.settings.weight_lambda)
+        {
+            problem
+                .add_residual_block(l2, Loss::Trivial, &[ids[used.len() - 1]])
+                .map_err(invalid)?;
+        }
+        let summary = problem
+            .solve(&SolverOptions {
+                max_iterations: stage.max_iterations,
+                function_tolerance: self.settings.function_tolerance,
+                // In Jacobi-scaled units; the default wastes the first steps shrinking it.
+                initial_trust_region_radius: 1.0,
+                ..Default::default()
+            })
+            .map_err(|e| PipelineError::Invalid(format!("stage {}: {e}", stage.name)))?;
+        let values: Vec<&[f64]> = ids.iter().map(|id| problem.parameters(*id)).collect();
+        blocks.apply(params, &values);
+        Ok(StageRecord {
+            name: stage.name.clone(),
+            initial_cost: summary.initial_cost,
+            final_cost: summary.final_cost,
+            iterations: summary.num_iterations(),
+            accepted: summary.num_successful_steps,
+            termination: format!("{:?}", summary.termination),
+            seconds: start.elapsed().as_secs_f64(),
+            network_seconds: times.network_seconds(),
+            render_seconds: times.render_seconds(),
+            linear_algebra_seconds: (summary.normal_equations_time + summary.linear_solver_time)
+                .as_secs_f64(),
+        })
+    }
+}

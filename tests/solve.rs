@@ -1,0 +1,366 @@
+//! `facesolve solve` end to end on a small synthetic stereo-witness shoot (real networks, the
+//! photo-textured actor): accuracy against the ground truth through `facesolve report`, the
+//! run's files, kill -9 and resume, disjoint chunks of one run, bad input, and the per-landmark
+//! robust loss on corrupted landmarks. Needs the fetched assets (scripts/fetch-assets.sh).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn facesolve(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_facesolve"))
+        .args(args)
+        .output()
+        .expect("run facesolve")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = facesolve(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "facesolve {args:?} failed:\n{stderr}");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = facesolve(args);
+    assert!(!out.status.success(), "facesolve {args:?} should fail");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
+const FRAMES: u32 = 5;
+
+/// One shoot for every test here (5 frames, 480x360, no motion blur), made once.
+fn shoot() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("facesolve-solve-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        ok(&[
+            "synth",
+            "--preset",
+            "stereo-witness",
+            "--frames",
+            &FRAMES.to_string(),
+            "--seed",
+            "5",
+            "--size",
+            "480x360",
+            "--shutter-samples",
+            "1",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        dir
+    })
+}
+
+fn manifest() -> String {
+    shoot().join("shoot.toml").display().to_string()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = shoot().join("runs").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn json(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn report(solved: &Path, out: &Path) -> Value {
+    ok(&[
+        "report",
+        "--shoot",
+        &manifest(),
+        "--solved",
+        solved.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-plots",
+    ]);
+    json(&out.join("report.json"))
+}
+
+fn median(report: &Value, metric: &str) -> f64 {
+    let c = &report["comparison"];
+    let s = if c["visible"].is_null() {
+        &c["all"]
+    } else {
+        &c["visible"]
+    };
+    s[metric]["median"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no {metric} in {report}"))
+}
+
+#[test]
+fn stereo_solve_beats_pnp_and_writes_its_run() {
+    let run = tmp("stereo");
+    let started = Instant::now();
+    ok(&[
+        "solve",
+        &manifest(),
+        "--out",
+        run.to_str().unwrap(),
+        "--overlays",
+        "2",
+    ]);
+    println!(
+        "stereo solve of {FRAMES} frames: {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    for f in [
+        "solved.json",
+        "solved.chan",
+        "weights.csv",
+        "baseline_pnp.json",
+        "run.json",
+        "appearance.json",
+        "appearance_texture.png",
+        "overlays/cam0/0002.png",
+        "overlays/cam1/0002.png",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let solve = report(&run.join("solved.json"), &run.join("report"));
+    let pnp = report(&run.join("baseline_pnp.json"), &run.join("report-pnp"));
+    let (rot, trans) = (
+        median(&solve, "rotation_deg"),
+        median(&solve, "translation_mm"),
+    );
+    let pnp_rot = median(&pnp, "rotation_deg");
+    println!(
+        "solve: {rot:.3} deg, {trans:.2} mm, jaw {:.2} deg; PnP {pnp_rot:.3} deg, {:.2} mm",
+        median(&solve, "jaw_rotation_deg"),
+        median(&pnp, "translation_mm")
+    );
+    // Loose bounds for a 5-frame shoot: the bars are measured on 24-frame shoots and
+    // recorded in docs/accuracy.md.
+    assert!(rot < 1.5, "rotation {rot} deg");
+    assert!(trans < 6.0, "translation {trans} mm");
+    assert!(rot < pnp_rot, "deep energy {rot} deg vs PnP {pnp_rot} deg");
+    let run_json = json(&run.join("run.json"));
+    assert!(run_json["seconds_per_frame_per_camera"].as_f64().unwrap() > 0.0);
+    let frame = json(&run.join("frames/0002.json"));
+    let stages: Vec<&str> = frame["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        stages,
+        ["rigid", "jaw_open", "expression"],
+        "frame 2 is warm"
+    );
+    let weights = std::fs::read_to_string(run.join("weights.csv")).unwrap();
+    assert!(weights.starts_with("frame,jaw_rx") && weights.contains("smile_L"));
+    // A rerun keeps every frame and re-runs no network: the observations are cached.
+    let before = std::fs::read(run.join("frames/0003.json")).unwrap();
+    let out = ok(&["solve", &manifest(), "--out", run.to_str().unwrap()]);
+    assert!(out.contains(&format!("{FRAMES} kept")), "{out}");
+    assert_eq!(std::fs::read(run.join("frames/0003.json")).unwrap(), before);
+}
+
+/// The mono run used by the resume, chunk and robustness tests: cheap (one camera, procedural
+/// appearance).
+fn mono_args(run: &Path) -> Vec<String> {
+    vec![
+        "solve".into(),
+        manifest(),
+        "--out".into(),
+        run.display().to_string(),
+        "--cameras".into(),
+        "cam0".into(),
+        "--no-appearance".into(),
+    ]
+}
+
+#[test]
+fn kill_dash_nine_then_resume_equals_an_uninterrupted_run() {
+    let whole = tmp("whole");
+    let args = mono_args(&whole);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let broken = tmp("broken");
+    let args = mono_args(&broken);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+        .args(&args)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(600);
+    while !broken.join("frames/0002.json").is_file() {
+        assert!(Instant::now() < deadline, "frame 2 never finished");
+        assert!(child.try_wait().unwrap().is_none(), "the solve ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(!broken.join("solved.json").exists());
+    let kept = std::fs::read(broken.join("frames/0001.json")).unwrap();
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(
+        std::fs::read(broken.join("frames/0001.json")).unwrap(),
+        kept
+    );
+    for f in [
+        "solved.json",
+        "solved.chan",
+        "weights.csv",
+        "baseline_pnp.json",
+    ] {
+        assert_eq!(
+            std::fs::read(broken.join(f)).unwrap(),
+            std::fs::read(whole.join(f)).unwrap(),
+            "{f} differs after kill -9 and resume"
+        );
+    }
+    // No temporary files left behind where a frame was being written.
+    let strays: Vec<_> = std::fs::read_dir(broken.join("frames"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| !e.file_name().to_string_lossy().ends_with(".json"))
+        .collect();
+    assert!(strays.is_empty(), "{strays:?}");
+}
+
+#[test]
+fn disjoint_chunks_of_one_run_then_merge() {
+    let run = tmp("chunks");
+    let base = mono_args(&run);
+    let spawn = |range: &str| {
+        let mut a = base.clone();
+        a.extend(["--frames".into(), range.into()]);
+        Command::new(env!("CARGO_BIN_EXE_facesolve"))
+            .args(&a)
+            .output()
+            .unwrap()
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| spawn("1-2"));
+        let b = s.spawn(|| spawn(&format!("3-{FRAMES}")));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    std::fs::remove_file(run.join("solved.json")).ok();
+    let mut m = base.clone();
+    m.push("--merge".into());
+    ok(&m.iter().map(String::as_str).collect::<Vec<_>>());
+    let solved = json(&run.join("solved.json"));
+    assert_eq!(solved["frames"].as_array().unwrap().len(), FRAMES as usize);
+    let f3 = json(&run.join("frames/0003.json"));
+    assert_eq!(f3["start"], "cold", "a chunk's first frame starts cold");
+}
+
+#[test]
+fn bad_input_names_the_file_and_keeps_finished_frames() {
+    let e = fails(&[
+        "solve",
+        &manifest(),
+        "--out",
+        tmp("bad-cam").to_str().unwrap(),
+        "--cameras",
+        "cam7",
+    ]);
+    assert!(e.contains("shoot.toml") && e.contains("cam7"), "{e}");
+    // A shoot with a missing plate: frames before it are solved and kept.
+    let copy = tmp("missing-plate-shoot");
+    copy_dir(shoot(), &copy);
+    let missing = copy.join("plates/cam0/plate.0003.exr");
+    std::fs::remove_file(&missing).unwrap();
+    let run = tmp("missing-plate");
+    let man = copy.join("shoot.toml");
+    let args = [
+        "solve",
+        man.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--cameras",
+        "cam0",
+        "--no-appearance",
+    ];
+    let e = fails(&args);
+    assert!(e.contains("plate.0003.exr"), "{e}");
+    assert!(run.join("frames/0001.json").is_file() && run.join("frames/0002.json").is_file());
+    // An unreadable cache entry is named, not silently recomputed.
+    std::fs::write(run.join("observations/cam0/0001.json"), "{ broken").unwrap();
+    let e = fails(&args);
+    assert!(e.contains("observations/cam0/0001.json"), "{e}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let name = e.file_name();
+        if name == "runs" {
+            continue;
+        }
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(&name));
+        } else {
+            std::fs::copy(&p, to.join(&name)).unwrap();
+        }
+    }
+}
+
+/// Corrupts 30 of the cached plate landmarks of every frame by 25 px: with the per-landmark
+/// Huber loss the solve stays near the clean one; with (almost) plain least squares it moves.
+#[test]
+fn huber_per_landmark_resists_corrupted_landmarks() {
+    let clean = tmp("clean");
+    let mut args = mono_args(&clean);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let corrupt = |run: &Path| {
+        copy_dir(&clean.join("observations"), &run.join("observations"));
+        for f in 1..=FRAMES {
+            let p = run.join(format!("observations/cam0/{f:04}.json"));
+            let mut v = json(&p);
+            if let Some(t) = v["observed"]["targets"].as_array_mut() {
+                for (k, q) in t.iter_mut().enumerate() {
+                    // Interior landmarks spread over the face.
+                    if k % 15 == 7 {
+                        q[0] = Value::from(q[0].as_f64().unwrap() + 25.0);
+                        q[1] = Value::from(q[1].as_f64().unwrap() - 15.0);
+                    }
+                }
+            }
+            std::fs::write(&p, v.to_string()).unwrap();
+        }
+    };
+    let huber = tmp("huber");
+    corrupt(&huber);
+    args = mono_args(&huber);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let plain = tmp("plain");
+    corrupt(&plain);
+    args = mono_args(&plain);
+    args.extend(["--huber-px".into(), "1e6".into()]);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let r_clean = report(&clean.join("solved.json"), &clean.join("report"));
+    let r_huber = report(&huber.join("solved.json"), &huber.join("report"));
+    let r_plain = report(&plain.join("solved.json"), &plain.join("report"));
+    let (c, h, p) = (
+        median(&r_clean, "rotation_deg"),
+        median(&r_huber, "rotation_deg"),
+        median(&r_plain, "rotation_deg"),
+    );
+    let (ct, ht, pt) = (
+        median(&r_clean, "translation_mm"),
+        median(&r_huber, "translation_mm"),
+        median(&r_plain, "translation_mm"),
+    );
+    println!(
+        "clean {c:.3} deg {ct:.2} mm, huber {h:.3} deg {ht:.2} mm, plain {p:.3} deg {pt:.2} mm"
+    );
+    assert!(h + ht / 4.0 < p + pt / 4.0, "Huber did not help");
+}
