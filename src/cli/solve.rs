@@ -45,6 +45,9 @@ pub struct SolveArgs {
     /// L2 regularisation weight of the blendshape weights.
     #[arg(long)]
     weight_lambda: Option<f64>,
+    /// Scale every stage's iteration cap (docs/pipeline.md's table).
+    #[arg(long)]
+    iteration_scale: Option<f64>,
 }
 
 fn parse_range(s: &str) -> Result<(i64, i64), String> {
@@ -83,6 +86,12 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             bail!("--weight-lambda must be positive, not {l}");
         }
         settings.stages.weight_lambda = l;
+    }
+    if let Some(k) = args.iteration_scale {
+        if !(k > 0.0 && k.is_finite()) {
+            bail!("--iteration-scale must be positive, not {k}");
+        }
+        settings.stages.iteration_scale = k;
     }
     if args.crop_jitter == 0 {
         bail!("--crop-jitter must be at least 1");

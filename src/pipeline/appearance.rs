@@ -45,6 +45,10 @@ pub struct AppearanceOptions {
     pub texture_prior: f64,
     /// Ridge on the lighting step (keeps unobserved SH bands put).
     pub lighting_ridge: f64,
+    /// Alternations of the appearance frame's rigid solve and the appearance fit: each round
+    /// fits the texture at the pose the previous appearance gave, so the pose the procedural
+    /// albedo biased is not baked into the texture.
+    pub pose_rounds: usize,
 }
 
 impl Default for AppearanceOptions {
@@ -55,6 +59,7 @@ impl Default for AppearanceOptions {
             texture_steps: 8,
             texture_prior: 0.02,
             lighting_ridge: 1e-3,
+            pose_rounds: 4,
         }
     }
 }

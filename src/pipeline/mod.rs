@@ -610,11 +610,17 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
     let rigid: Vec<_> = stages::cold_schedule().into_iter().take(3).collect();
     let mut fitted = None;
     let mut views = views;
-    // Pose with the current appearance, then the appearance at that pose; twice, so the pose
-    // the texture is fitted at is no longer biased by the procedural albedo.
-    for _ in 0..2 {
+    // Pose with the current appearance, then the appearance at that pose, for a few rounds, so
+    // the pose the texture is fitted at is no longer the one the procedural albedo biased.
+    for round in 0..ctx.settings.appearance.pose_rounds.max(1) {
         let (p, _) = ctx.solver.solve(&views, &params, &rigid, |_| {})?;
         params = p;
+        tracing::info!(
+            round,
+            rotation = ?params.pose.rotation.as_array(),
+            translation = ?params.pose.translation.as_slice(),
+            "appearance frame pose"
+        );
         let av: Vec<AppearanceView> = views
             .iter()
             .map(|v| AppearanceView {
@@ -636,7 +642,7 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
         }
         fitted = Some(f);
     }
-    let fitted = fitted.expect("two rounds ran");
+    let fitted = fitted.expect("at least one round ran");
     let rec = AppearanceRecord {
         frame,
         cameras: names.clone(),
@@ -723,7 +729,23 @@ fn solve_chunk(
                 rec.pnp_median_px = Some(fit.median_px);
             }
             let (start, schedule, kind) = match (&previous, ctx.settings.cold_every_frame) {
-                (Some(p), false) => (p.clone(), stages::warm_schedule(), "warm"),
+                (Some(p), false) => {
+                    // The previous frame's expression, and its head pose or the PnP pose,
+                    // whichever fits this frame's landmarks better (a fast turn moves the head
+                    // farther between frames than the rigid stage can follow).
+                    let mut start = p.clone();
+                    if let Some(fit) = &pnp {
+                        let mut alt = p.clone();
+                        alt.pose = fit.pose;
+                        let rigid = &stages::warm_schedule()[0];
+                        if ctx.solver.cost(&views, &alt, rigid)?
+                            < ctx.solver.cost(&views, &start, rigid)?
+                        {
+                            start = alt;
+                        }
+                    }
+                    (start, stages::warm_schedule(), "warm")
+                }
                 _ => {
                     let mut p = ctx.default_start();
                     if let Some(fit) = &pnp {

@@ -88,6 +88,8 @@ pub struct StageSettings {
     pub prior_translation_m: f64,
     /// Stop when an accepted step changes the cost by less than this fraction.
     pub function_tolerance: f64,
+    /// Every stage's iteration cap times this (at least one iteration).
+    pub iteration_scale: f64,
 }
 
 impl Default for StageSettings {
@@ -98,6 +100,7 @@ impl Default for StageSettings {
             prior_rotation_rad: 0.25f64.to_radians(),
             prior_translation_m: 1e-3,
             function_tolerance: 1e-4,
+            iteration_scale: 1.0,
         }
     }
 }
@@ -172,7 +175,7 @@ pub fn warm_schedule() -> Vec<Stage> {
             4.0,
             0.5,
             false,
-            6,
+            4,
         ),
         expression_stage(),
     ]
@@ -186,7 +189,7 @@ fn expression_stage() -> Stage {
         2.0,
         0.5,
         true,
-        10,
+        6,
     )
 }
 
@@ -246,6 +249,41 @@ impl FrameSolver {
             records.push(record);
         }
         Ok((params, records))
+    }
+
+    /// The robust landmark cost of `params` under `stage`'s weights, summed over the views
+    /// (no derivatives): to pick the better of two starts.
+    pub fn cost(
+        &self,
+        views: &[FrameView],
+        params: &RigParams,
+        stage: &Stage,
+    ) -> Result<f64, PipelineError> {
+        let blocks = RigBlocks::rigid();
+        let weights = self
+            .groups
+            .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight);
+        let values = blocks.values(params);
+        let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
+        let mut total = 0.0;
+        for v in views {
+            let block = LandmarkBlock::new(
+                self.rig.clone(),
+                self.topology.clone(),
+                v.appearance.clone(),
+                self.network.clone(),
+                v.pinhole,
+                v.observation.clone(),
+                &weights,
+                blocks.clone(),
+                params.clone(),
+            )?
+            .with_plate_background(&v.plate)?
+            .with_landmark_loss(Loss::Huber(self.settings.huber_px));
+            let eval = block.evaluate_full(&refs, &[false])?;
+            total += 0.5 * eval.residuals.iter().map(|r| r * r).sum::<f64>();
+        }
+        Ok(total)
     }
 
     fn solve_stage(
@@ -338,7 +376,9 @@ impl FrameSolver {
         }
         let summary = problem
             .solve(&SolverOptions {
-                max_iterations: stage.max_iterations,
+                max_iterations: ((stage.max_iterations as f64 * self.settings.iteration_scale)
+                    .round() as usize)
+                    .max(1),
                 function_tolerance: self.settings.function_tolerance,
                 // In Jacobi-scaled units; the default wastes the first steps shrinking it.
                 initial_trust_region_radius: 1.0,
