@@ -64,7 +64,7 @@ fn headline(report: &Path) -> anyhow::Result<(String, String)> {
             s["rotation_deg"]["count"]
         )
     };
-    Ok((pick(&v["comparison"]), pick(&v["baseline"]["comparison"])))
+    Ok((pick(&v), pick(&v["baseline"])))
 }
 
 fn solve_demo(dir: &Path, frames: u32, seed: u64) -> anyhow::Result<()> {

@@ -45,6 +45,10 @@ pub struct SolveArgs {
     /// L2 regularisation weight of the blendshape weights.
     #[arg(long)]
     weight_lambda: Option<f64>,
+    /// Fit the appearance at this track's head pose of the appearance frame (a matchmove.json
+    /// or .chan, e.g. the artist's matchmove) instead of the rigid solve's.
+    #[arg(long)]
+    appearance_track: Option<PathBuf>,
     /// Scale every stage's iteration cap (docs/pipeline.md's table).
     #[arg(long)]
     iteration_scale: Option<f64>,
@@ -73,6 +77,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         fit_appearance: !args.no_appearance,
         crop_jitter: args.crop_jitter,
         cold_every_frame: args.cold,
+        appearance_track: args.appearance_track.clone(),
         ..Default::default()
     };
     if let Some(h) = args.huber_px {

@@ -81,6 +81,10 @@ pub struct SolveSettings {
     pub min_presence: f64,
     /// Every frame from the full schedule and its own PnP start (no warm start).
     pub cold_every_frame: bool,
+    /// A track (`matchmove.json` or `.chan`, e.g. an artist's matchmove of a reference frame)
+    /// whose head pose at the appearance frame the appearance is fitted at, instead of the
+    /// rigid solve's.
+    pub appearance_track: Option<PathBuf>,
 }
 
 impl Default for SolveSettings {
@@ -92,6 +96,7 @@ impl Default for SolveSettings {
             crop_jitter: 1,
             min_presence: 0.5,
             cold_every_frame: false,
+            appearance_track: None,
         }
     }
 }
@@ -612,9 +617,35 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
     let mut views = views;
     // Pose with the current appearance, then the appearance at that pose, for a few rounds, so
     // the pose the texture is fitted at is no longer the one the procedural albedo biased.
-    for round in 0..ctx.settings.appearance.pose_rounds.max(1) {
-        let (p, _) = ctx.solver.solve(&views, &params, &rigid, |_| {})?;
-        params = p;
+    let given = match &ctx.settings.appearance_track {
+        Some(path) => {
+            let track = crate::report::track::Track::read(path)
+                .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+            let f = track
+                .frames
+                .get(&frame)
+                .ok_or_else(|| PipelineError::File {
+                    path: path.clone(),
+                    message: format!("has no frame {frame} (the appearance frame)"),
+                })?;
+            params.pose = f.pose;
+            if let Some(j) = f.jaw {
+                params.jaw = j;
+            }
+            true
+        }
+        None => false,
+    };
+    let rounds = if given {
+        1
+    } else {
+        ctx.settings.appearance.pose_rounds.max(1)
+    };
+    for round in 0..rounds {
+        if !given {
+            let (p, _) = ctx.solver.solve(&views, &params, &rigid, |_| {})?;
+            params = p;
+        }
         tracing::info!(
             round,
             rotation = ?params.pose.rotation.as_array(),
