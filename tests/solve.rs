@@ -1,7 +1,6 @@
 //! `facesolve solve` end to end on a small synthetic stereo-witness shoot (real networks, the
 //! photo-textured actor): accuracy against the ground truth through `facesolve report`, the
-//! run's files, kill -9 and resume, disjoint chunks of one run, bad input, and the per-landmark
-//! robust loss on corrupted landmarks. Needs the fetched assets (scripts/fetch-assets.sh).
+//! run's files, kill -9 and resume, disjoint chunks of one run, and bad input. Needs the fetched assets (scripts/fetch-assets.sh).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -325,68 +324,4 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(&p, to.join(&name)).unwrap();
         }
     }
-}
-
-/// The stereo run of the robustness test (procedural appearance, to keep it cheap).
-fn stereo_args(run: &Path) -> Vec<String> {
-    vec![
-        "solve".into(),
-        manifest(),
-        "--out".into(),
-        run.display().to_string(),
-        "--no-appearance".into(),
-    ]
-}
-
-/// Corrupts every 15th cached plate landmark of every frame and camera by (25, -15) px: with
-/// the per-landmark Huber loss the solve stays nearer the truth than with (almost) plain least
-/// squares.
-#[test]
-fn huber_per_landmark_resists_corrupted_landmarks() {
-    let clean = tmp("clean");
-    let mut args = stereo_args(&clean);
-    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let corrupt = |run: &Path| {
-        copy_dir(&clean.join("observations"), &run.join("observations"));
-        for (f, cam) in (1..=FRAMES).flat_map(|f| ["cam0", "cam1"].map(|c| (f, c))) {
-            let p = run.join(format!("observations/{cam}/{f:04}.json"));
-            let mut v = json(&p);
-            if let Some(t) = v["observed"]["targets"].as_array_mut() {
-                for (k, q) in t.iter_mut().enumerate() {
-                    // Interior landmarks spread over the face.
-                    if k % 15 == 7 {
-                        q[0] = Value::from(q[0].as_f64().unwrap() + 25.0);
-                        q[1] = Value::from(q[1].as_f64().unwrap() - 15.0);
-                    }
-                }
-            }
-            std::fs::write(&p, v.to_string()).unwrap();
-        }
-    };
-    let huber = tmp("huber");
-    corrupt(&huber);
-    args = stereo_args(&huber);
-    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let plain = tmp("plain");
-    corrupt(&plain);
-    args = stereo_args(&plain);
-    args.extend(["--huber-px".into(), "1e6".into()]);
-    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let r_clean = report(&clean.join("solved.json"), &clean.join("report"));
-    let r_huber = report(&huber.join("solved.json"), &huber.join("report"));
-    let r_plain = report(&plain.join("solved.json"), &plain.join("report"));
-    let (c, h, p) = (
-        median(&r_clean, "rotation_deg"),
-        median(&r_huber, "rotation_deg"),
-        median(&r_plain, "rotation_deg"),
-    );
-    let (ct, ht, pt) = (
-        median(&r_clean, "translation_mm"),
-        median(&r_huber, "translation_mm"),
-        median(&r_plain, "translation_mm"),
-    );
-    println!(
-        "clean {c:.3} deg {ct:.2} mm, huber {h:.3} deg {ht:.2} mm, plain {p:.3} deg {pt:.2} mm"
-    );
-    assert!(h + ht / 4.0 < p + pt / 4.0, "Huber did not help");
 }

@@ -808,6 +808,40 @@ impl CostFunction for LandmarkBlock {
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)] // pixel loops index parallel images and windows
 mod tests {
+
+    #[test]
+    fn robust_pairs_carry_the_loss_and_its_exact_derivative() {
+        for loss in [Loss::Huber(3.0), Loss::Cauchy(2.0), Loss::SoftL1(1.5)] {
+            for r in [[0.5, -0.2], [2.9, 0.4], [12.0, -30.0], [-0.001, 1e-4]] {
+                let (g, dg) = robust_pair(&loss, r);
+                let s = r[0] * r[0] + r[1] * r[1];
+                let rho = loss.evaluate(s)[0];
+                assert!(((g[0] * g[0] + g[1] * g[1]) - rho).abs() < 1e-9 * rho.max(1.0));
+                let h = 1e-6;
+                for a in 0..2 {
+                    let mut p = r;
+                    let mut m = r;
+                    p[a] += h;
+                    m[a] -= h;
+                    let (gp, _) = robust_pair(&loss, p);
+                    let (gm, _) = robust_pair(&loss, m);
+                    for b in 0..2 {
+                        let fd = (gp[b] - gm[b]) / (2.0 * h);
+                        assert!(
+                            (fd - dg[b][a]).abs() < 1e-6,
+                            "{loss:?} {r:?}: {fd} vs {}",
+                            dg[b][a]
+                        );
+                    }
+                }
+            }
+        }
+        // Inside Huber's quadratic zone the pair is untouched; far out it is shrunk.
+        assert_eq!(robust_pair(&Loss::Huber(3.0), [1.0, 2.0]).0, [1.0, 2.0]);
+        let far = robust_pair(&Loss::Huber(3.0), [30.0, 40.0]).0;
+        assert!((far[0].hypot(far[1]) - (2.0f64 * 3.0 * 50.0 - 9.0).sqrt()).abs() < 1e-9);
+    }
+
     use super::*;
     use crate::energies::observation::PlateObservation;
     use crate::networks::crop::FaceCrop;
