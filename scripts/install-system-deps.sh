@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs, with apt-get, the Debian packages the build and tests need, if any are missing.
 set -euo pipefail
-packages=(libopencv-dev clang libclang-dev pkg-config python3-mrcal libmrcal-dev imagemagick libmagickcore-6.q16-6-extra)
+# chromium: tests/report_browser.rs opens the HTML reports in it, headless.
+packages=(libopencv-dev clang libclang-dev pkg-config python3-mrcal libmrcal-dev imagemagick libmagickcore-6.q16-6-extra chromium)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

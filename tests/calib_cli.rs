@@ -176,9 +176,24 @@ fn show_prints_the_summary_and_writes_a_png() {
     ] {
         assert!(out.contains(want), "missing '{want}' in\n{out}");
     }
-    let img = image::open(&png).unwrap();
-    assert_eq!(img.width(), 720);
-    assert!(img.height() > 540, "legend below the map");
+    // The map at the imager's resolution inside pixel axes and a colour bar: its full-width
+    // rows are 720 pixels of colour map between the white margins.
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert!(
+        img.width() > 720 && img.height() > 540,
+        "axes and colour bar around the map"
+    );
+    let mid = img.height() / 2;
+    let coloured = (0..img.width())
+        .filter(|&x| {
+            let p = img.get_pixel(x, mid).0;
+            p != [255, 255, 255] && p.iter().any(|&c| c > 20)
+        })
+        .count();
+    assert!(
+        (720..760).contains(&coloured),
+        "{coloured} coloured pixels across the middle row"
+    );
 }
 
 fn diff_rms(out: &str) -> f64 {
@@ -261,6 +276,11 @@ fn demo_writes_its_files() {
         assert!(out.contains(f), "{f} not reported");
     }
     assert!(out.contains("baseline"));
+    // The calibration report page, and where it is said last.
+    let page = dir.join("calib-report/report.html");
+    assert!(page.is_file() && dir.join("calib-report/report.json").is_file());
+    let last = out.lines().last().unwrap();
+    assert_eq!(last, format!("calibration report: {}", page.display()));
 }
 
 #[test]

@@ -1,9 +1,8 @@
 //! Calibration checks in the spirit of mrcal's tools: field of view, distortion magnitude,
 //! projection difference between two calibrations of one camera (after fitting the rotation
 //! the intrinsics imply, as `mrcal.projection_diff` does), and a stereo pair's geometry with a
-//! rectification check. Heat maps are written as PNGs with a colour bar and labelled ticks.
-
-use std::path::Path;
+//! rectification and epipolar check. The numbers only: heat maps of these grids are drawn by the
+//! report's plotting path (`facesolve::report::heatmap`), with the colour map [`viridis`].
 
 use facesolve_calib::{CameraModel, RigidTransform};
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
@@ -20,11 +19,6 @@ pub enum ValidateError {
     OpenCv(#[from] opencv::Error),
     #[error(transparent)]
     Undistort(#[from] UndistortError),
-    #[error("{path}: {message}")]
-    Write {
-        path: std::path::PathBuf,
-        message: String,
-    },
 }
 
 /// Angles between the rays through opposite edges of the imager, in degrees: horizontal through
@@ -378,6 +372,98 @@ pub struct StereoReport {
     /// Vertical disparity after rectification over `points` random 3-D points seen by both.
     pub vertical_rms_px: f64,
     pub vertical_max_px: f64,
+    /// Over the same points: how far each camera-1 ray lies from the epipolar plane of its
+    /// camera-0 ray ([`epipolar_distances`]); checks that the lens models invert what they
+    /// project, independently of the rectification.
+    pub epipolar_rms_px: f64,
+    pub epipolar_max_px: f64,
+}
+
+/// Pixel pairs `(q0, q1)`: up to `npoints` 3-D points spread over camera 0's imager (Halton
+/// sequence) at depths `depth_m` in camera 0, projected through both cameras, kept where both
+/// images see them and both pixels unproject.
+pub fn correspondences(
+    cam0: &CameraModel,
+    cam1: &CameraModel,
+    npoints: usize,
+    depth_m: (f64, f64),
+) -> Vec<(Vector2<f64>, Vector2<f64>)> {
+    let rt10 = cam1.rt_cam_ref.compose(&cam0.rt_cam_ref.inverse());
+    let inside = |m: &CameraModel, q: &Vector2<f64>| {
+        q.x >= -0.5
+            && q.y >= -0.5
+            && q.x <= m.imager_size.0 as f64 - 0.5
+            && q.y <= m.imager_size.1 as f64 - 0.5
+    };
+    let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
+    let (w, h) = (cam0.imager_size.0 as f64, cam0.imager_size.1 as f64);
+    let mut pairs = Vec::with_capacity(npoints);
+    let mut i = 1;
+    // Enough candidates that a narrow overlap still yields npoints.
+    while pairs.len() < npoints && i < npoints * 50 {
+        let q = Vector2::new(halton(i, 2) * w - 0.5, halton(i, 3) * h - 0.5);
+        let depth = depth_m.0 + halton(i, 5) * (depth_m.1 - depth_m.0);
+        i += 1;
+        let v = cam0.unproject(&q);
+        if v.z.is_nan() || v.z <= 1e-6 {
+            continue;
+        }
+        let p_cam0 = v * (depth / v.z);
+        let p_cam1 = rt10.apply(&p_cam0);
+        if p_cam1.z <= 0.0 {
+            continue;
+        }
+        let (q0, q1) = (cam0.project(&p_cam0), cam1.project(&p_cam1));
+        if !inside(cam0, &q0) || !inside(cam1, &q1) {
+            continue;
+        }
+        if !finite(&cam0.unproject(&q0)) || !finite(&cam1.unproject(&q1)) {
+            continue;
+        }
+        pairs.push((q0, q1));
+    }
+    pairs
+}
+
+/// For each pixel pair, the angle between camera 1's ray through `q1` and the epipolar plane
+/// of camera 0's ray through `q0` (the plane through both centres and that ray), times camera
+/// 1's mean focal length: the distance from the epipolar curve in pixels near the image centre.
+/// Zero for a consistent calibration and true correspondences; NaN where a pixel does not
+/// unproject. The pair's extrinsics are `cam1.rt_cam_ref * cam0.rt_cam_ref^-1`.
+pub fn epipolar_distances(
+    cam0: &CameraModel,
+    cam1: &CameraModel,
+    pairs: &[(Vector2<f64>, Vector2<f64>)],
+) -> Vec<f64> {
+    let rt10 = cam1.rt_cam_ref.compose(&cam0.rt_cam_ref.inverse());
+    let (fx, fy) = cam1.focal_lengths();
+    let f = 0.5 * (fx + fy);
+    pairs
+        .iter()
+        .map(|(q0, q1)| {
+            // In camera 1's frame: its centre is the origin, camera 0's centre is t.
+            let n = rt10
+                .translation
+                .cross(&(rt10.rotation * cam0.unproject(q0)));
+            let u1 = cam1.unproject(q1);
+            let s = n.dot(&u1) / (n.norm() * u1.norm());
+            if s.is_finite() {
+                s.clamp(-1.0, 1.0).asin().abs() * f
+            } else {
+                f64::NAN
+            }
+        })
+        .collect()
+}
+
+/// Root mean square and maximum absolute value over the finite entries; NaN if there are none.
+pub fn rms_max(values: &[f64]) -> (f64, f64) {
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let rms = (finite.iter().map(|d| d * d).sum::<f64>() / finite.len() as f64).sqrt();
+    (rms, finite.iter().fold(0.0f64, |m, d| m.max(d.abs())))
 }
 
 /// Halton low-discrepancy sequence: spreads test points evenly without a random generator.
@@ -492,50 +578,22 @@ pub fn stereo_check(
         let x = r * ray;
         Vector2::new(p.0 * x.x / x.z + p.2, p.1 * x.y / x.z + p.3)
     };
-    let inside = |m: &CameraModel, q: &Vector2<f64>| {
-        q.x >= -0.5
-            && q.y >= -0.5
-            && q.x <= m.imager_size.0 as f64 - 0.5
-            && q.y <= m.imager_size.1 as f64 - 0.5
-    };
-
-    let mut dys = Vec::with_capacity(npoints);
-    let mut i = 1;
-    // Enough candidates that a narrow overlap still yields npoints.
-    while dys.len() < npoints && i < npoints * 50 {
-        let (w, h) = (cam0.imager_size.0 as f64, cam0.imager_size.1 as f64);
-        let q = Vector2::new(halton(i, 2) * w - 0.5, halton(i, 3) * h - 0.5);
-        let depth = depth_m.0 + halton(i, 5) * (depth_m.1 - depth_m.0);
-        i += 1;
-        let v = cam0.unproject(&q);
-        if v.z.is_nan() || v.z <= 1e-6 {
-            continue;
-        }
-        let p_cam0 = v * (depth / v.z);
-        let p_cam1 = rt10.apply(&p_cam0);
-        if p_cam1.z <= 0.0 {
-            continue;
-        }
-        let q0 = cam0.project(&p_cam0);
-        let q1 = cam1.project(&p_cam1);
-        if !inside(cam0, &q0) || !inside(cam1, &q1) {
-            continue;
-        }
-        let (u0, u1) = (cam0.unproject(&q0), cam1.unproject(&q1));
-        if !(u0.iter().chain(u1.iter()).all(|c| c.is_finite())) {
-            continue;
-        }
-        let (a, b) = (rectify(&u0, &r1, pp1), rectify(&u1, &r2, pp2));
-        dys.push(a.y - b.y);
-    }
+    let pairs = correspondences(cam0, cam1, npoints, depth_m);
+    let dys: Vec<f64> = pairs
+        .iter()
+        .map(|(q0, q1)| {
+            let (u0, u1) = (cam0.unproject(q0), cam1.unproject(q1));
+            rectify(&u0, &r1, pp1).y - rectify(&u1, &r2, pp2).y
+        })
+        .collect();
     if dys.is_empty() {
         return Err(ValidateError::Invalid(format!(
             "no point at {:.2}-{:.2} m is seen by both cameras",
             depth_m.0, depth_m.1
         )));
     }
-    let rms = (dys.iter().map(|d| d * d).sum::<f64>() / dys.len() as f64).sqrt();
-    let max = dys.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+    let (rms, max) = rms_max(&dys);
+    let (epipolar_rms_px, epipolar_max_px) = rms_max(&epipolar_distances(cam0, cam1, &pairs));
     Ok(StereoReport {
         rt_1_0: rt10,
         baseline_m: baseline,
@@ -547,10 +605,12 @@ pub fn stereo_check(
         points: dys.len(),
         vertical_rms_px: rms,
         vertical_max_px: max,
+        epipolar_rms_px,
+        epipolar_max_px,
     })
 }
 
-// ---- heat-map PNGs ----
+// ---- colour map of the heat maps ----
 
 /// matplotlib's viridis at nine stops.
 const VIRIDIS: [[u8; 3]; 9] = [
@@ -571,133 +631,6 @@ pub fn viridis(t: f64) -> [u8; 3] {
     let f = t - i as f64;
     let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
     std::array::from_fn(|k| (a[k] as f64 * (1.0 - f) + b[k] as f64 * f).round() as u8)
-}
-
-/// 5x7 glyphs for tick labels, one row per byte, bit 4 leftmost.
-fn glyph(c: char) -> [u8; 7] {
-    match c {
-        '0' => [14, 17, 19, 21, 25, 17, 14],
-        '1' => [4, 12, 4, 4, 4, 4, 14],
-        '2' => [14, 17, 1, 2, 4, 8, 31],
-        '3' => [31, 2, 4, 2, 1, 17, 14],
-        '4' => [2, 6, 10, 18, 31, 2, 2],
-        '5' => [31, 16, 30, 1, 1, 17, 14],
-        '6' => [6, 8, 16, 30, 17, 17, 14],
-        '7' => [31, 1, 2, 4, 8, 8, 8],
-        '8' => [14, 17, 17, 14, 17, 17, 14],
-        '9' => [14, 17, 17, 15, 1, 2, 12],
-        '.' => [0, 0, 0, 0, 0, 12, 12],
-        '-' => [0, 0, 0, 31, 0, 0, 0],
-        '+' => [0, 4, 4, 31, 4, 4, 0],
-        'e' => [0, 0, 14, 17, 31, 16, 14],
-        'p' => [0, 0, 30, 17, 30, 16, 16],
-        'x' => [0, 0, 17, 10, 4, 10, 17],
-        _ => [0; 7],
-    }
-}
-
-fn draw_text(img: &mut image::RgbImage, x0: u32, y0: u32, text: &str, scale: u32) {
-    for (k, c) in text.chars().enumerate() {
-        let g = glyph(c);
-        for (row, bits) in g.iter().enumerate() {
-            for col in 0..5u32 {
-                if bits & (16 >> col) == 0 {
-                    continue;
-                }
-                for sy in 0..scale {
-                    for sx in 0..scale {
-                        let x = x0 + (k as u32 * 6 + col) * scale + sx;
-                        let y = y0 + row as u32 * scale + sy;
-                        if x < img.width() && y < img.height() {
-                            img.put_pixel(x, y, image::Rgb([255, 255, 255]));
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-fn tick_label(v: f64, vmax: f64) -> String {
-    if vmax >= 100.0 {
-        format!("{v:.0}")
-    } else if vmax >= 10.0 {
-        format!("{v:.1}")
-    } else if vmax >= 0.1 {
-        format!("{v:.2}")
-    } else if vmax >= 0.01 {
-        format!("{v:.3}")
-    } else {
-        format!("{v:.1e}")
-    }
-}
-
-/// Writes a heat map of `grid` at the imager's resolution (bilinear between grid points), the
-/// colour scale running from 0 to `vmax` (the grid's maximum if `None`), with a colour bar and
-/// five labelled ticks in pixels below the image. NaN is drawn dark grey.
-pub fn write_heatmap(
-    grid: &ImagerGrid,
-    vmax: Option<f64>,
-    path: &Path,
-) -> Result<f64, ValidateError> {
-    let (w, h) = grid.imager_size;
-    let vmax = vmax.unwrap_or_else(|| grid.max());
-    let vmax = if vmax.is_finite() && vmax > 0.0 {
-        vmax
-    } else {
-        1.0
-    };
-    let legend_h = 48;
-    let mut img = image::RgbImage::new(w, h + legend_h);
-    let rows: Vec<Vec<[u8; 3]>> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            (0..w)
-                .map(|x| {
-                    let v = grid.at_pixel(x as f64, y as f64);
-                    if v.is_finite() {
-                        viridis(v / vmax)
-                    } else {
-                        [60, 60, 60]
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    for (y, row) in rows.iter().enumerate() {
-        for (x, c) in row.iter().enumerate() {
-            img.put_pixel(x as u32, y as u32, image::Rgb(*c));
-        }
-    }
-    // Colour bar with ticks at 0, 1/4, ... 1 of vmax, labels below.
-    let (bx0, bx1) = (10u32, w.saturating_sub(40).max(11));
-    let (by0, by1) = (h + 6, h + 20);
-    for x in bx0..bx1 {
-        let c = viridis((x - bx0) as f64 / (bx1 - 1 - bx0).max(1) as f64);
-        for y in by0..by1 {
-            img.put_pixel(x, y, image::Rgb(c));
-        }
-    }
-    let scale = if w >= 400 { 2 } else { 1 };
-    for k in 0..=4u32 {
-        let x = bx0 + (bx1 - 1 - bx0) * k / 4;
-        for y in by1..by1 + 4 {
-            img.put_pixel(x, y.min(h + legend_h - 1), image::Rgb([255, 255, 255]));
-        }
-        let mut label = tick_label(vmax * k as f64 / 4.0, vmax);
-        if k == 4 {
-            label.push_str(" px");
-        }
-        let lw = label.len() as u32 * 6 * scale;
-        let lx = x.saturating_sub(lw / 2).min(w.saturating_sub(lw));
-        draw_text(&mut img, lx, by1 + 6, &label, scale);
-    }
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| ValidateError::Write {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-    Ok(vmax)
 }
 
 #[cfg(test)]
@@ -837,28 +770,20 @@ mod tests {
         assert!((s.camera1_center - centre).norm() < 1e-12);
         assert_eq!(s.points, 500);
         assert!(s.vertical_max_px < 1e-6, "{}", s.vertical_max_px);
-    }
+        assert!(s.epipolar_max_px < 1e-6, "{}", s.epipolar_max_px);
 
-    #[test]
-    fn heatmap_png_has_a_legend() {
-        let m = pinhole(RigidTransform::identity());
-        let mut g = distortion_magnitude(&m, 20);
-        for (i, v) in g.values.iter_mut().enumerate() {
-            *v = i as f64 * 0.01;
-        }
-        let path = std::env::temp_dir().join(format!("facesolve-heat-{}.png", std::process::id()));
-        let vmax = write_heatmap(&g, None, &path).unwrap();
-        assert!((vmax - g.max()).abs() < 1e-12);
-        let img = image::open(&path).unwrap().to_rgb8();
-        assert_eq!((img.width(), img.height()), (720, 540 + 48));
-        // Top-left is the minimum, bottom-right the maximum of the colour map.
-        assert_eq!(img.get_pixel(0, 0).0, VIRIDIS[0]);
-        assert_eq!(img.get_pixel(719, 539).0, VIRIDIS[8]);
-        // Some white label pixels were drawn under the bar.
-        let white = (540..588)
-            .flat_map(|y| (0..720).map(move |x| (x, y)))
-            .filter(|&(x, y)| img.get_pixel(x, y).0 == [255, 255, 255])
-            .count();
-        assert!(white > 50);
+        // Correspondences of this pair, judged by a copy whose camera 1 turned 0.1 deg about
+        // its x axis (perpendicular to the baseline): every ray leaves its epipolar plane by
+        // about that angle, f * 0.1 deg = 1.75 px, most near the centre.
+        let pairs = correspondences(&c0, &c1, 300, (0.5, 3.0));
+        assert_eq!(pairs.len(), 300);
+        let mut tilted = c1.clone();
+        let d = Rotation3::from_scaled_axis(Vector3::new(0.1f64.to_radians(), 0.0, 0.0));
+        tilted.rt_cam_ref.rotation = d * tilted.rt_cam_ref.rotation;
+        tilted.rt_cam_ref.translation = d * tilted.rt_cam_ref.translation;
+        let (rms, max) = rms_max(&epipolar_distances(&c0, &tilted, &pairs));
+        let expected = 1000.5 * 0.1f64.to_radians();
+        assert!(rms > 0.7 * expected && max < 1.3 * expected, "{rms} {max}");
+        assert!(rms_max(&[f64::NAN]).0.is_nan());
     }
 }

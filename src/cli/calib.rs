@@ -5,7 +5,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Subcommand, ValueEnum};
-use facesolve_calib::{CameraModel, LensModel};
+use facesolve::report::calibration::{
+    self as calib_report, CalibInputs, CalibOptions, NamedCamera, distortion_names,
+};
+use facesolve::report::heatmap;
+use facesolve::report::html::input_file;
+use facesolve_calib::CameraModel;
 use facesolve_cameras::validate::{self, DiffOptions};
 use nalgebra::{Vector2, Vector3};
 
@@ -66,6 +71,30 @@ pub enum CalibCommand {
         #[arg(long, default_value_t = 2000)]
         points: usize,
         /// Depth range of the test points in camera 0, "MIN,MAX" in metres.
+        #[arg(long, value_parser = parse_pair, default_value = "0.4,3.0")]
+        depth: (f64, f64),
+    },
+    /// The calibration validation report: report.html (one self-contained page) and
+    /// report.json with each camera's summary, field of view and distortion heat map, every
+    /// pair's stereo checks, and the difference against a reference calibration.
+    Report {
+        /// A shoot.toml, or camera files (mrcal .cameramodel or OpenCV YAML/JSON).
+        #[arg(required = true, value_name = "SHOOT.toml|CAMERA")]
+        inputs: Vec<PathBuf>,
+        /// Output directory (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// The reference calibration: a shoot.toml or camera files, matched to the cameras by
+        /// name (shoot camera name or file stem), else by position.
+        #[arg(long, num_args = 1.., value_name = "SHOOT.toml|CAMERA")]
+        against: Vec<PathBuf>,
+        /// Tolerance of every pixel check (rectification, epipolar, difference RMS).
+        #[arg(long, default_value_t = 0.5)]
+        tolerance_px: f64,
+        /// 3-D test points per stereo pair.
+        #[arg(long, default_value_t = 2000)]
+        points: usize,
+        /// Depth range of the test points in the pair's first camera, "MIN,MAX" in metres.
         #[arg(long, value_parser = parse_pair, default_value = "0.4,3.0")]
         depth: (f64, f64),
     },
@@ -160,6 +189,33 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
         } => {
             let (m0, m1) = (load_camera(&cam0)?, load_camera(&cam1)?);
             stereo(&m0, &m1, points, depth)
+        }
+        CalibCommand::Report {
+            inputs,
+            out,
+            against,
+            tolerance_px,
+            points,
+            depth,
+        } => {
+            if !(depth.0 > 0.0 && depth.1 >= depth.0) {
+                bail!(
+                    "--depth must be 0 < MIN <= MAX, got {},{}",
+                    depth.0,
+                    depth.1
+                );
+            }
+            if !(tolerance_px.is_finite() && tolerance_px > 0.0) {
+                bail!("--tolerance-px must be positive, got {tolerance_px}");
+            }
+            let options = CalibOptions {
+                tolerance_px,
+                points,
+                depth_m: depth,
+            };
+            let page = report(&inputs, &against, &options, &out)?;
+            say!("wrote        {}", page.display());
+            Ok(())
         }
         CalibCommand::Project {
             camera,
@@ -297,17 +353,167 @@ fn read_csv_vectors(path: &Path, columns: &[&str]) -> anyhow::Result<Vec<Vec<f64
     Ok(rows)
 }
 
-fn distortion_names(lens: &LensModel) -> Vec<String> {
-    const OPENCV: [&str; 12] = [
-        "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4",
-    ];
-    let n = lens.num_intrinsics() - 4;
-    match lens {
-        LensModel::OpenCv4 | LensModel::OpenCv5 | LensModel::OpenCv8 | LensModel::OpenCv12 => {
-            OPENCV[..n].iter().map(|s| s.to_string()).collect()
+/// Cameras of a report input: one shoot.toml (its cameras, named as in the manifest, and the
+/// manifest itself as an input), or camera files (named by their stems).
+fn report_cameras(
+    paths: &[PathBuf],
+) -> anyhow::Result<(
+    String,
+    Vec<NamedCamera>,
+    Vec<facesolve::report::html::InputFile>,
+)> {
+    let is_toml = |p: &Path| {
+        p.extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("toml"))
+    };
+    if paths.iter().any(|p| is_toml(p)) {
+        if paths.len() != 1 {
+            bail!("give one shoot.toml, or camera files, not both");
         }
-        _ => (0..n).map(|i| format!("control[{i}]")).collect(),
+        let shoot_path = &paths[0];
+        let shoot = facesolve_cameras::Shoot::read(shoot_path)?;
+        let mut inputs = vec![input_file("shoot manifest", shoot_path)?];
+        let mut cams = Vec::new();
+        for entry in &shoot.manifest.camera {
+            let path = shoot.resolve(&entry.model);
+            let model = shoot.cameras.get(&entry.name)?.model.clone();
+            inputs.push(input_file(&format!("camera {}", entry.name), &path)?);
+            cams.push(NamedCamera {
+                name: entry.name.clone(),
+                path,
+                model,
+            });
+        }
+        return Ok((shoot_path.display().to_string(), cams, inputs));
     }
+    // A directory stands for its .cameramodel files (e.g. cameras/examples/stereo-witness).
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("{}: cannot read the directory", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|e| e == "cameramodel"))
+                .collect();
+            if found.is_empty() {
+                bail!("{}: a directory without .cameramodel files", p.display());
+            }
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    let mut cams = Vec::new();
+    let mut inputs = Vec::new();
+    for p in &files {
+        let model = load_camera(p)?;
+        let name = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| p.display().to_string());
+        if cams.iter().any(|c: &NamedCamera| c.name == name) {
+            bail!("{}: a second camera named '{name}'", p.display());
+        }
+        inputs.push(input_file(&format!("camera {name}"), p)?);
+        cams.push(NamedCamera {
+            name,
+            path: p.clone(),
+            model,
+        });
+    }
+    let source = paths
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    Ok((source, cams, inputs))
+}
+
+/// Runs `facesolve calib report` and writes DIR/report.json and DIR/report.html; returns the
+/// page's path.
+pub fn report(
+    paths: &[PathBuf],
+    against: &[PathBuf],
+    options: &CalibOptions,
+    out: &Path,
+) -> anyhow::Result<PathBuf> {
+    let (source, cameras, mut inputs) = report_cameras(paths)?;
+    let against = if against.is_empty() {
+        None
+    } else {
+        let (_, refs, ref_inputs) = report_cameras(against)?;
+        inputs.extend(ref_inputs.into_iter().map(|mut i| {
+            i.role = format!("reference {}", i.role);
+            i
+        }));
+        let by_name: Option<Vec<NamedCamera>> = cameras
+            .iter()
+            .map(|c| refs.iter().find(|r| r.name == c.name).cloned())
+            .collect();
+        Some(match by_name {
+            Some(m) => m,
+            None if refs.len() == cameras.len() => refs,
+            None => bail!(
+                "--against: {} reference camera(s) ({}) match the {} camera(s) ({}) neither by name nor by position",
+                refs.len(),
+                refs.iter()
+                    .map(|r| r.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                cameras.len(),
+                cameras
+                    .iter()
+                    .map(|c| c.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        })
+    };
+    let inputs = CalibInputs {
+        source,
+        cameras,
+        against,
+        inputs,
+    };
+    let (r, page) = calib_report::calibration_report(&inputs, options)?;
+    for c in &r.cameras {
+        say!(
+            "{:<12} {} {}x{}, field of view {} x {} deg, distortion max {:.3} px",
+            c.name,
+            c.lens,
+            c.imager[0],
+            c.imager[1],
+            calib_report::text(c.fov_deg.horizontal, 2),
+            calib_report::text(c.fov_deg.vertical, 2),
+            c.distortion_max_px
+        );
+    }
+    for p in &r.pairs {
+        match &p.error {
+            Some(e) => say!("{} / {}: {e}", p.a, p.b),
+            None => say!(
+                "{} / {}: baseline {} m, vertical disparity max {} px, epipolar max {} px",
+                p.a,
+                p.b,
+                calib_report::text(p.baseline_m, 4),
+                calib_report::text(p.vertical_max_px, 4),
+                calib_report::text(p.epipolar.as_ref().map(|e| e.max_px), 4)
+            ),
+        }
+    }
+    for a in &r.against {
+        say!(
+            "{} against {}: difference rms {:.4} px, max {:.4} px",
+            a.camera,
+            a.reference,
+            a.rms_px,
+            a.max_px
+        );
+    }
+    say!("verdict      {}", r.verdict.line);
+    calib_report::write(out, &r, &page)?;
+    Ok(out.join("report.html"))
 }
 
 pub fn show(
@@ -372,7 +578,7 @@ pub fn show(
         dist.rms()
     );
     if let Some(out) = out {
-        let vmax = validate::write_heatmap(&dist, cbmax, out)?;
+        let vmax = heatmap::write_png(&dist, cbmax, "distortion magnitude", out)?;
         say!(
             "wrote        {} (distortion magnitude, 0 to {vmax:.3} px)",
             out.display()
@@ -436,7 +642,7 @@ pub fn diff(
         g.ny
     );
     if let Some(out) = out {
-        let vmax = validate::write_heatmap(g, cbmax, out)?;
+        let vmax = heatmap::write_png(g, cbmax, "projection difference", out)?;
         say!(
             "wrote        {} (projection difference, 0 to {vmax:.3} px)",
             out.display()
@@ -491,6 +697,11 @@ pub fn stereo(
         s.points,
         depth.0,
         depth.1
+    );
+    say!(
+        "epipolar check: distance from the epipolar curves rms {:.3e} px, max {:.3e} px",
+        s.epipolar_rms_px,
+        s.epipolar_max_px
     );
     Ok(())
 }

@@ -1,9 +1,11 @@
 //! `facesolve demo`: the main job on the embedded default. Until the solver exists it is the
-//! calibration validation of the example stereo witness rig (cameras/examples/stereo-witness).
+//! calibration validation of the example stereo witness rig (cameras/examples/stereo-witness),
+//! ending in the calibration report page (`facesolve calib report`).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use facesolve::report::calibration::CalibOptions;
 use facesolve_cameras::example_rig::STEREO_WITNESS;
 use facesolve_cameras::validate::DiffOptions;
 
@@ -75,10 +77,32 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     written.push(png);
     say!();
 
+    // The same checks as one page to hand on: the rig against the drifted recalibration.
+    let report_dir = dir.join("calib-report");
+    say!(
+        "== facesolve calib report {} {} --against {} {} --out {}",
+        p0.display(),
+        p1.display(),
+        drift_path.display(),
+        p1.display(),
+        report_dir.display()
+    );
+    let page = calib::report(
+        &[p0.clone(), p1.clone()],
+        &[drift_path.clone(), p1.clone()],
+        &CalibOptions::default(),
+        &report_dir,
+    )?;
+    written.push(report_dir.join("report.json"));
+    written.push(page.clone());
+    say!();
+
     say!("wrote:");
     for p in &written {
         say!("  {}", p.display());
     }
+    say!();
+    say!("calibration report: {}", page.display());
     Ok(())
 }
 

@@ -46,6 +46,11 @@ pub struct FrameError {
     /// The rotation vector of `R_s R_r^T` (axis times angle) on the camera's x, y, z axes,
     /// degrees.
     pub rotation_axis_deg: [f64; 3],
+    /// Solved minus reference Euler angles (`R = Rz Ry Rx`, the `.chan` channels rx, ry, rz),
+    /// degrees, each in [-180, 180), of the solved decomposition nearest the reference's: the
+    /// paper's per-angle error curves (Fig. 13). Unlike `rotation_axis_deg` it depends on the
+    /// parametrisation (near ry = +-90 deg rx and rz trade off).
+    pub euler_error_deg: [f64; 3],
     /// `|t_s - t_r|`, millimetres: the error of the head origin.
     pub translation_mm: f64,
     /// `t_s - t_r` on the camera's x, y, z axes, millimetres.
@@ -162,6 +167,10 @@ pub fn frame_error(
         frame,
         rotation_deg: delta.angle().to_degrees(),
         rotation_axis_deg: [axis.x, axis.y, axis.z],
+        euler_error_deg: euler_error_deg(
+            &EulerXyz::from_quaternion(&solved.rotation),
+            &EulerXyz::from_quaternion(&reference.rotation),
+        ),
         translation_mm: dt.norm(),
         translation_axis_mm: [dt.x, dt.y, dt.z],
         point_mean_mm: (!dists.is_empty()).then(|| dists.iter().sum::<f64>() / dists.len() as f64),
@@ -173,6 +182,24 @@ pub fn frame_error(
         occluded: false,
         fast_turn: false,
     }
+}
+
+/// Wraps an angle in degrees to [-180, 180).
+fn wrap_deg(a: f64) -> f64 {
+    (a + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// Per-angle differences of two XYZ Euler decompositions, degrees. A rotation has two
+/// (`(x, y, z)` and `(x + 180, 180 - y, z + 180)`); the solved one nearer the reference's is
+/// used, so a decomposition flip is not reported as a 180 degree error.
+pub fn euler_error_deg(solved: &EulerXyz, reference: &EulerXyz) -> [f64; 3] {
+    let s = solved.as_array().map(f64::to_degrees);
+    let r = reference.as_array().map(f64::to_degrees);
+    let other = [s[0] + 180.0, 180.0 - s[1], s[2] + 180.0];
+    let diff = |a: [f64; 3]| std::array::from_fn(|k| wrap_deg(a[k] - r[k]));
+    let (d0, d1): ([f64; 3], [f64; 3]) = (diff(s), diff(other));
+    let size = |d: &[f64; 3]| d.iter().map(|v| v * v).sum::<f64>();
+    if size(&d1) < size(&d0) { d1 } else { d0 }
 }
 
 /// Weight differences over the names both sides have: `(rms, max)`, `None` if they share none.
@@ -386,6 +413,23 @@ mod tests {
         assert_eq!(c.all.jaw_rotation_deg.unwrap().count, 1);
         let disjoint = weight_errors(&[("x".into(), 1.0)], &[("y".into(), 1.0)]);
         assert!(disjoint.is_none());
+    }
+
+    #[test]
+    fn euler_errors_are_per_angle_and_ignore_the_decomposition() {
+        let d = |x: f64| x.to_radians();
+        let r = EulerXyz::new(d(179.5), d(10.0), d(-20.0));
+        let s = EulerXyz::new(d(-179.0), d(10.25), d(-20.5));
+        let e = euler_error_deg(&s, &r);
+        for (got, want) in e.iter().zip([1.5, 0.25, -0.5]) {
+            assert!((got - want).abs() < 1e-9, "{e:?}");
+        }
+        // The other decomposition of the same rotation reads as no error.
+        let flipped = EulerXyz::new(d(179.5 + 180.0), d(180.0 - 10.0), d(-20.0 + 180.0));
+        let q = (flipped.to_quaternion().inverse() * r.to_quaternion()).angle();
+        assert!(q < 1e-12, "same rotation");
+        let e = euler_error_deg(&flipped, &r);
+        assert!(e.iter().all(|v| v.abs() < 1e-9), "{e:?}");
     }
 
     #[test]

@@ -2,11 +2,19 @@
 //!
 //! `track` reads Nuke `.chan` and the synthetic `matchmove.json` into a [`Track`], `compare`
 //! measures per-frame errors in the reference camera's frame, `stats` summarises them, `output`
-//! writes the JSON report and the Markdown table, `plot` draws the PNG plots.
+//! writes the JSON report and the Markdown table, `page` the self-contained `report.html`
+//! (`html`: page scaffolding and atomic writes; `run`: a solve run's frame records and
+//! overlays), `plot` and `heatmap` draw every figure through plotters (SVG or PNG), and
+//! `calibration` is the calibration validation report of `facesolve calib report`.
 
+pub mod calibration;
 pub mod compare;
+pub mod heatmap;
+pub mod html;
 pub mod output;
+pub mod page;
 pub mod plot;
+pub mod run;
 pub mod stats;
 pub mod track;
 
@@ -35,4 +43,6 @@ pub enum ReportError {
     Format { path: PathBuf, message: String },
     #[error("{0}")]
     Compare(String),
+    #[error("{0}")]
+    Check(String),
 }

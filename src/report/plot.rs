@@ -1,6 +1,8 @@
-//! PNG plots of a comparison (docs/report.md, "Plots"). Drawn with plotters into an RGB buffer
-//! and encoded by `image`; text uses the Ubuntu Light font embedded by `epaint_default_fonts`
-//! (registered with plotters' ab_glyph backend), so no system fonts are needed.
+//! The one plotting path of the reports (docs/report.md, "Plots"): plotters draws every figure
+//! through code generic over its backend, into SVG for the HTML pages and into an RGB buffer
+//! for the PNG files (encoded by `image`). Text is measured, and in bitmaps drawn, with the
+//! Ubuntu Light font embedded by `epaint_default_fonts` (registered with plotters' ab_glyph
+//! backend), so no system fonts are needed; the HTML pages embed the same font for the SVGs.
 
 use std::path::Path;
 use std::sync::Once;
@@ -10,54 +12,143 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use super::ReportError;
-use super::compare::Comparison;
+use super::compare::{Comparison, FrameError};
 use super::track::Track;
+use crate::rig::Pose;
 
-const FONT: &str = "sans-serif";
-const AXIS_COLOURS: [RGBColor; 3] = [
+/// The family name plots use; the HTML pages define it with an `@font-face` of [`FONT_TTF`].
+pub const FONT: &str = "facesolve-plot";
+/// The plot font's TrueType bytes.
+pub const FONT_TTF: &[u8] = epaint_default_fonts::UBUNTU_LIGHT;
+
+/// Camera-axis colours (x, y, z).
+pub const AXIS_COLOURS: [RGBColor; 3] = [
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(31, 119, 180),
 ];
+/// One colour per compared track, in order (matplotlib's tab10 without its grey).
+pub const TRACK_COLOURS: [RGBColor; 6] = [
+    RGBColor(214, 39, 40),
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+pub const BASELINE: RGBColor = RGBColor(150, 150, 150);
 
-fn register_font() {
+pub fn track_colour(i: usize) -> RGBColor {
+    TRACK_COLOURS[i % TRACK_COLOURS.len()]
+}
+
+/// `#rrggbb` of a colour, for HTML next to the plots.
+pub fn css_colour(c: RGBColor) -> String {
+    format!("#{:02x}{:02x}{:02x}", c.0, c.1, c.2)
+}
+
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The bytes are a valid TrueType font shipped by the crate.
-        if plotters::style::register_font(
-            FONT,
-            FontStyle::Normal,
-            epaint_default_fonts::UBUNTU_LIGHT,
-        )
-        .is_err()
-        {
+        if plotters::style::register_font(FONT, FontStyle::Normal, FONT_TTF).is_err() {
             tracing::warn!("the embedded plot font did not load; plot text may be missing");
         }
     });
 }
 
-type Panel<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-type Drawn = Result<(), Box<dyn std::error::Error>>;
-type Curve = Vec<(f64, f64)>;
+pub type Drawn = Result<(), Box<dyn std::error::Error>>;
+pub type Curve = Vec<(f64, f64)>;
 
-/// One line of a panel.
-struct Series<'s> {
-    label: &'s str,
-    colour: RGBColor,
-    points: Vec<(f64, f64)>,
+/// One line of a panel. NaN values break the line (a frame without that metric).
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub label: String,
+    pub colour: RGBColor,
+    pub points: Curve,
 }
 
-/// Draws labelled series over frames, shading the occluded frames.
-fn panel(area: &Panel, title: &str, y_label: &str, series: &[Series], occluded: &[i64]) -> Drawn {
-    let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
-    let ys = series.iter().flat_map(|s| s.points.iter().map(|p| p.1));
-    let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-        (a.min(x), b.max(x))
-    });
-    let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
-        (a.min(y), b.max(y))
-    });
-    if !x0.is_finite() || !y0.is_finite() {
+/// Frames shaded across a panel (occluded, fast turn, failed, ...).
+#[derive(Clone, Debug)]
+pub struct Band {
+    pub label: &'static str,
+    pub colour: RGBColor,
+    pub frames: Vec<i64>,
+}
+
+/// The standard bands of a report: occluded grey, fast turn amber, failed red, infilled blue.
+pub fn bands(
+    occluded: Vec<i64>,
+    fast_turn: Vec<i64>,
+    failed: Vec<i64>,
+    infilled: Vec<i64>,
+) -> Vec<Band> {
+    [
+        ("occluded", RGBColor(215, 215, 215), occluded),
+        ("fast turn", RGBColor(253, 224, 160), fast_turn),
+        ("failed", RGBColor(250, 190, 190), failed),
+        ("infilled", RGBColor(190, 215, 245), infilled),
+    ]
+    .into_iter()
+    .filter(|(_, _, f)| !f.is_empty())
+    .map(|(label, colour, frames)| Band {
+        label,
+        colour,
+        frames,
+    })
+    .collect()
+}
+
+/// Runs of consecutive finite points, so a missing value leaves a gap instead of a NaN in the
+/// drawing (an SVG path with NaN does not parse).
+fn finite_runs(points: &[(f64, f64)]) -> Vec<Curve> {
+    let mut runs: Vec<Curve> = Vec::new();
+    let mut cur = Vec::new();
+    for &(x, y) in points {
+        if x.is_finite() && y.is_finite() {
+            cur.push((x, y));
+        } else if !cur.is_empty() {
+            runs.push(std::mem::take(&mut cur));
+        }
+    }
+    if !cur.is_empty() {
+        runs.push(cur);
+    }
+    runs
+}
+
+/// Draws labelled series over frames with shaded bands, on any plotters backend. A panel with
+/// no finite point draws its title and "no data".
+pub fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    y_label: &str,
+    series: &[Series],
+    bands: &[Band],
+) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    let finite = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|p| p.0.is_finite() && p.1.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(x, y) in finite {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        let (w, h) = area.dim_in_pixel();
+        area.draw_text(
+            &format!("{title}: no data"),
+            &(FONT, 16).into_font().color(&BLACK),
+            (w as i32 / 3, h as i32 / 2),
+        )?;
         return Ok(());
     }
     let (x0, x1) = if x1 > x0 {
@@ -82,22 +173,27 @@ fn panel(area: &Panel, title: &str, y_label: &str, series: &[Series], occluded: 
         .label_style((FONT, 14))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
-    chart.draw_series(occluded.iter().map(|&f| {
-        let f = f as f64;
-        Rectangle::new(
-            [(f - 0.5, y0), (f + 0.5, y1)],
-            RGBColor(220, 220, 220).filled(),
-        )
-    }))?;
+    for b in bands {
+        let colour = b.colour;
+        chart
+            .draw_series(b.frames.iter().map(|&f| {
+                let f = f as f64;
+                Rectangle::new([(f - 0.5, y0), (f + 0.5, y1)], colour.filled())
+            }))?
+            .label(b.label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+    }
     for s in series {
         let colour = s.colour;
+        let mut runs = finite_runs(&s.points).into_iter();
+        let Some(first) = runs.next() else { continue };
         chart
-            .draw_series(LineSeries::new(
-                s.points.iter().copied(),
-                colour.stroke_width(2),
-            ))?
-            .label(s.label)
+            .draw_series(LineSeries::new(first, colour.stroke_width(2)))?
+            .label(s.label.as_str())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
+        for run in runs {
+            chart.draw_series(LineSeries::new(run, colour.stroke_width(2)))?;
+        }
     }
     chart
         .configure_series_labels()
@@ -109,194 +205,285 @@ fn panel(area: &Panel, title: &str, y_label: &str, series: &[Series], occluded: 
     Ok(())
 }
 
+/// Lays `panels` out in a grid of `cols` columns on any backend.
+pub fn panel_grid<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    cols: usize,
+    panels: &[PanelSpec],
+    bands: &[Band],
+) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    let rows = panels.len().div_ceil(cols.max(1));
+    let areas = root.split_evenly((rows, cols.max(1)));
+    for (p, area) in panels.iter().zip(&areas) {
+        panel(area, &p.title, &p.unit, &p.series, bands)?;
+    }
+    Ok(())
+}
+
+/// One panel of a figure.
+#[derive(Clone, Debug)]
+pub struct PanelSpec {
+    pub title: String,
+    pub unit: String,
+    pub series: Vec<Series>,
+}
+
+/// Draws a `w` x `h` SVG document in memory.
+pub fn svg(
+    w: u32,
+    h: u32,
+    draw: impl FnOnce(&DrawingArea<SVGBackend, Shift>) -> Drawn,
+) -> Result<String, String> {
+    register_font();
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        draw(&root).map_err(|e| format!("plot: {e}"))?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// Draws a `w` x `h` RGB bitmap in memory, on white.
+pub fn bitmap(
+    w: u32,
+    h: u32,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Drawn,
+) -> Result<image::RgbImage, String> {
+    register_font();
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw(&root).map_err(|e| format!("plot: {e}"))?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    image::RgbImage::from_raw(w, h, buf).ok_or_else(|| "plot buffer size".to_string())
+}
+
+/// PNG bytes of an image.
+pub fn png_bytes(img: &image::RgbImage) -> Result<Vec<u8>, String> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| e.to_string())?;
+    Ok(out.into_inner())
+}
+
 fn write_png(
     path: &Path,
     w: u32,
     h: u32,
-    draw: impl FnOnce(&Panel) -> Drawn,
+    panels: &[PanelSpec],
+    cols: usize,
+    bands: &[Band],
 ) -> Result<(), ReportError> {
-    register_font();
     let fail = |message: String| ReportError::Write {
         path: path.to_path_buf(),
         message,
     };
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
-        draw(&root).map_err(|e| fail(format!("plot: {e}")))?;
-        root.present().map_err(|e| fail(e.to_string()))?;
-    }
-    let img =
-        image::RgbImage::from_raw(w, h, buf).ok_or_else(|| fail("plot buffer size".into()))?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| fail(e.to_string()))
+    let img = bitmap(w, h, |root| panel_grid(root, cols, panels, bands)).map_err(fail)?;
+    let bytes = png_bytes(&img).map_err(fail)?;
+    super::html::write_atomic(path, &bytes)
 }
 
-fn occluded_frames(c: &Comparison) -> Vec<i64> {
+/// A compared track as the figures see it: its label, colour and comparison.
+#[derive(Clone, Copy)]
+pub struct Compared<'a> {
+    pub label: &'a str,
+    pub colour: RGBColor,
+    pub comparison: &'a Comparison,
+}
+
+/// The frames of `c` with one value each (NaN where the metric is absent).
+pub fn column(c: &Comparison, f: impl Fn(&FrameError) -> Option<f64>) -> Curve {
     c.frames
         .iter()
-        .filter(|e| e.occluded)
-        .map(|e| e.frame)
+        .map(|e| (e.frame as f64, f(e).unwrap_or(f64::NAN)))
         .collect()
 }
 
-const BASELINE: RGBColor = RGBColor(150, 150, 150);
-
-/// The frames of `c` with one value each.
-fn column(c: &Comparison, f: impl Fn(&super::FrameError) -> f64) -> Curve {
-    c.frames.iter().map(|e| (e.frame as f64, f(e))).collect()
+fn frames_where(c: &Comparison, f: impl Fn(&FrameError) -> bool) -> Vec<i64> {
+    c.frames.iter().filter(|e| f(e)).map(|e| e.frame).collect()
 }
 
-/// `errors.png`: rotation, translation and (with points) face-point error against frame; a
-/// baseline's (e.g. the artist's) headline errors in grey.
-pub fn write_error_plot(
-    path: &Path,
-    c: &Comparison,
-    baseline: Option<&Comparison>,
-) -> Result<(), ReportError> {
-    let occ = occluded_frames(c);
-    let with_points = c.frames.iter().any(|e| e.point_mean_mm.is_some());
-    let rows = if with_points { 3 } else { 2 };
-    let col = |f: &dyn Fn(&super::FrameError) -> f64| -> Vec<(f64, f64)> {
-        c.frames.iter().map(|e| (e.frame as f64, f(e))).collect()
+/// `errors.png`: rotation, translation and (with points) face-point error of the first track
+/// against frame, with their camera-axis components; the other tracks' headline errors in
+/// their colours (a baseline in grey). Occluded frames are shaded.
+pub fn write_error_plot(path: &Path, tracks: &[Compared]) -> Result<(), ReportError> {
+    let Some(first) = tracks.first() else {
+        return Ok(());
     };
+    let c = first.comparison;
+    let bands = bands(
+        frames_where(c, |e| e.occluded),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+    );
     let axes = ["x", "y", "z"];
-    let rotation: Vec<Series> = std::iter::once(Series {
-        label: "angle",
+    let with_points = c.frames.iter().any(|e| e.point_mean_mm.is_some());
+    let mut rotation = vec![Series {
+        label: "angle".into(),
         colour: BLACK,
-        points: col(&|e| e.rotation_deg),
-    })
-    .chain((0..3).map(|k| Series {
-        label: axes[k],
-        colour: AXIS_COLOURS[k],
-        points: col(&|e| e.rotation_axis_deg[k]),
-    }))
-    .collect();
-    let translation: Vec<Series> = std::iter::once(Series {
-        label: "|dt|",
+        points: column(c, |e| Some(e.rotation_deg)),
+    }];
+    let mut translation = vec![Series {
+        label: "|dt|".into(),
         colour: BLACK,
-        points: col(&|e| e.translation_mm),
-    })
-    .chain((0..3).map(|k| Series {
-        label: axes[k],
-        colour: AXIS_COLOURS[k],
-        points: col(&|e| e.translation_axis_mm[k]),
-    }))
-    .collect();
-    let point = vec![
+        points: column(c, |e| Some(e.translation_mm)),
+    }];
+    for k in 0..3 {
+        rotation.push(Series {
+            label: axes[k].into(),
+            colour: AXIS_COLOURS[k],
+            points: column(c, |e| Some(e.rotation_axis_deg[k])),
+        });
+        translation.push(Series {
+            label: axes[k].into(),
+            colour: AXIS_COLOURS[k],
+            points: column(c, |e| Some(e.translation_axis_mm[k])),
+        });
+    }
+    let mut point = vec![
         Series {
-            label: "mean",
+            label: "mean".into(),
             colour: BLACK,
-            points: col(&|e| e.point_mean_mm.unwrap_or(f64::NAN)),
+            points: column(c, |e| e.point_mean_mm),
         },
         Series {
-            label: "max",
+            label: "max".into(),
             colour: AXIS_COLOURS[0],
-            points: col(&|e| e.point_max_mm.unwrap_or(f64::NAN)),
+            points: column(c, |e| e.point_max_mm),
         },
     ];
-    let (mut rotation, mut translation, mut point) = (rotation, translation, point);
-    if let Some(b) = baseline {
-        let grey = |label, points| Series {
-            label,
-            colour: BASELINE,
-            points,
-        };
-        rotation.push(grey("baseline angle", column(b, |e| e.rotation_deg)));
-        translation.push(grey("baseline |dt|", column(b, |e| e.translation_mm)));
+    for t in &tracks[1..] {
+        let b = t.comparison;
+        rotation.push(Series {
+            label: format!("{} angle", t.label),
+            colour: t.colour,
+            points: column(b, |e| Some(e.rotation_deg)),
+        });
+        translation.push(Series {
+            label: format!("{} |dt|", t.label),
+            colour: t.colour,
+            points: column(b, |e| Some(e.translation_mm)),
+        });
         if b.frames.iter().any(|e| e.point_mean_mm.is_some()) {
-            let mean = column(b, |e| e.point_mean_mm.unwrap_or(f64::NAN));
-            point.push(grey("baseline mean", mean));
+            point.push(Series {
+                label: format!("{} mean", t.label),
+                colour: t.colour,
+                points: column(b, |e| e.point_mean_mm),
+            });
         }
     }
-    write_png(path, 1200, 340 * rows, |root| {
-        let areas = root.split_evenly((rows as usize, 1));
-        panel(
-            &areas[0],
-            "rotation error (camera axes)",
-            "degrees",
-            &rotation,
-            &occ,
-        )?;
-        panel(
-            &areas[1],
-            "translation error (camera axes)",
-            "mm",
-            &translation,
-            &occ,
-        )?;
-        if with_points {
-            panel(&areas[2], "face point error", "mm", &point, &occ)?;
-        }
-        Ok(())
-    })
+    let mut panels = vec![
+        PanelSpec {
+            title: "rotation error (camera axes)".into(),
+            unit: "degrees".into(),
+            series: rotation,
+        },
+        PanelSpec {
+            title: "translation error (camera axes)".into(),
+            unit: "mm".into(),
+            series: translation,
+        },
+    ];
+    if with_points {
+        panels.push(PanelSpec {
+            title: "face point error".into(),
+            unit: "mm".into(),
+            series: point,
+        });
+    }
+    write_png(path, 1200, 340 * panels.len() as u32, &panels, 1, &bands)
 }
 
 /// Adds whole turns to `a` (degrees) to bring it nearest `b`, so Euler curves do not jump.
-fn unwrap_near(a: f64, b: f64) -> f64 {
+pub fn unwrap_near(a: f64, b: f64) -> f64 {
     a - 360.0 * ((a - b) / 360.0).round()
 }
 
-/// `curves.png`: the six `.chan` channels of the reference and the (aligned) solved track.
-pub fn write_curve_plot(
-    path: &Path,
-    c: &Comparison,
-    reference: &Track,
-    baseline: Option<&Comparison>,
-) -> Result<(), ReportError> {
-    let occ = occluded_frames(c);
-    let value = |p: &crate::rig::Pose, k: usize| {
-        if k < 3 {
-            p.translation[k] * 1e3
-        } else {
-            p.rotation.as_array()[k - 3].to_degrees()
-        }
-    };
-    // A compared track's channel k, Euler angles unwrapped to the reference's turn.
-    let aligned = |c: &Comparison, k: usize| -> Curve {
-        (c.aligned_solved.iter())
-            .map(|(f, p)| {
-                let v = value(p, k);
-                let rv = reference.frames.get(f).map(|t| value(&t.pose, k));
-                let v = match rv {
-                    Some(rv) if k >= 3 => unwrap_near(v, rv),
-                    _ => v,
-                };
-                (*f as f64, v)
-            })
-            .collect()
-    };
-    let titles = ["tx", "ty", "tz", "rx", "ry", "rz"];
-    write_png(path, 1500, 760, |root| {
-        let areas = root.split_evenly((2, 3));
-        for (k, area) in areas.iter().enumerate() {
-            let mut series = vec![
-                Series {
-                    label: "reference",
-                    colour: BLACK,
-                    points: (reference.frames.iter())
-                        .map(|(f, t)| (*f as f64, value(&t.pose, k)))
-                        .collect(),
-                },
-                Series {
-                    label: "solved",
-                    colour: AXIS_COLOURS[0],
-                    points: aligned(c, k),
-                },
-            ];
-            if let Some(b) = baseline {
+/// Channel `k` of a pose as a `.chan` shows it: tx ty tz in mm, rx ry rz in degrees.
+pub fn channel(p: &Pose, k: usize) -> f64 {
+    if k < 3 {
+        p.translation[k] * 1e3
+    } else {
+        p.rotation.as_array()[k - 3].to_degrees()
+    }
+}
+
+pub const CHANNELS: [&str; 6] = ["tx", "ty", "tz", "rx", "ry", "rz"];
+
+/// A compared track's channel `k` after alignment, Euler angles unwrapped to the reference's
+/// turn.
+pub fn aligned_channel(c: &Comparison, reference: &Track, k: usize) -> Curve {
+    (c.aligned_solved.iter())
+        .map(|(f, p)| {
+            let v = channel(p, k);
+            let rv = reference.frames.get(f).map(|t| channel(&t.pose, k));
+            let v = match rv {
+                Some(rv) if k >= 3 => unwrap_near(v, rv),
+                _ => v,
+            };
+            (*f as f64, v)
+        })
+        .collect()
+}
+
+/// The six channel panels: the reference in black and every track after alignment.
+pub fn channel_panels(reference: &Track, tracks: &[Compared]) -> Vec<PanelSpec> {
+    (0..6)
+        .map(|k| {
+            let mut series = vec![Series {
+                label: "reference".into(),
+                colour: BLACK,
+                points: (reference.frames.iter())
+                    .map(|(f, t)| (*f as f64, channel(&t.pose, k)))
+                    .collect(),
+            }];
+            for t in tracks {
                 series.push(Series {
-                    label: "baseline",
-                    colour: BASELINE,
-                    points: aligned(b, k),
+                    label: t.label.to_string(),
+                    colour: t.colour,
+                    points: aligned_channel(t.comparison, reference, k),
                 });
             }
-            let unit = if k < 3 { "mm" } else { "degrees" };
-            panel(area, titles[k], unit, &series, &occ)?;
-        }
-        Ok(())
-    })
+            PanelSpec {
+                title: CHANNELS[k].into(),
+                unit: if k < 3 { "mm" } else { "degrees" }.into(),
+                series,
+            }
+        })
+        .collect()
+}
+
+/// `curves.png`: the six `.chan` channels of the reference and of every (aligned) track.
+pub fn write_curve_plot(
+    path: &Path,
+    reference: &Track,
+    tracks: &[Compared],
+) -> Result<(), ReportError> {
+    let Some(first) = tracks.first() else {
+        return Ok(());
+    };
+    let c = first.comparison;
+    let bands = bands(
+        frames_where(c, |e| e.occluded),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+    );
+    write_png(
+        path,
+        1500,
+        760,
+        &channel_panels(reference, tracks),
+        3,
+        &bands,
+    )
 }
 
 #[cfg(test)]
@@ -308,5 +495,50 @@ mod tests {
         assert_eq!(unwrap_near(-179.0, 179.0), 181.0);
         assert_eq!(unwrap_near(10.0, 5.0), 10.0);
         assert_eq!(unwrap_near(350.0, -5.0), -10.0);
+    }
+
+    #[test]
+    fn nan_splits_a_line_into_finite_runs() {
+        let runs = finite_runs(&[
+            (0.0, 1.0),
+            (1.0, f64::NAN),
+            (2.0, 2.0),
+            (3.0, 3.0),
+            (4.0, f64::INFINITY),
+        ]);
+        assert_eq!(runs, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
+        assert!(finite_runs(&[(0.0, f64::NAN)]).is_empty());
+    }
+
+    #[test]
+    fn svg_panel_has_lines_bands_and_no_nan() {
+        let series = [Series {
+            label: "a".into(),
+            colour: TRACK_COLOURS[0],
+            points: vec![(1.0, 0.5), (2.0, f64::NAN), (3.0, 1.5), (4.0, 1.0)],
+        }];
+        let b = bands(vec![2], vec![3], Vec::new(), Vec::new());
+        let text = svg(600, 300, |root| panel(root, "t", "mm", &series, &b)).unwrap();
+        assert!(text.starts_with("<svg"), "{}", &text[..80]);
+        assert!(text.contains("<polyline"), "a line is drawn");
+        assert!(text.contains("font-family=\"facesolve-plot\""));
+        assert!(!text.contains("NaN"));
+        // The two band colours are filled rectangles.
+        assert!(
+            text.contains("#D7D7D7") || text.contains("#d7d7d7"),
+            "occluded band"
+        );
+        assert!(
+            text.contains("#FDE0A0") || text.contains("#fde0a0"),
+            "fast-turn band"
+        );
+        // No data at all: the panel says so instead of failing.
+        let empty = [Series {
+            label: "e".into(),
+            colour: BLACK,
+            points: vec![(1.0, f64::NAN)],
+        }];
+        let text = svg(300, 200, |root| panel(root, "jaw", "deg", &empty, &[])).unwrap();
+        assert!(text.contains("jaw: no data"));
     }
 }

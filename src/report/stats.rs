@@ -11,6 +11,8 @@ pub struct Summary {
     pub mean: f64,
     pub median: f64,
     pub p90: f64,
+    /// The headline's tail (report.html).
+    pub p95: f64,
     pub max: f64,
     /// Root mean square.
     pub rms: f64,
@@ -29,6 +31,7 @@ pub fn summarize(values: &[f64]) -> Option<Summary> {
         mean: sorted.iter().sum::<f64>() / n,
         median: percentile(&sorted, 0.5),
         p90: percentile(&sorted, 0.9),
+        p95: percentile(&sorted, 0.95),
         max: sorted[sorted.len() - 1],
         rms: (sorted.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
     })
@@ -54,6 +57,8 @@ mod tests {
         assert_eq!(s.mean, 4.0);
         assert_eq!(s.median, 3.0);
         assert!((s.p90 - 7.6).abs() < 1e-12, "{}", s.p90);
+        // p95 at rank 3.8: 4 + 0.8 * 6 = 8.8.
+        assert!((s.p95 - 8.8).abs() < 1e-12, "{}", s.p95);
         assert_eq!(s.max, 10.0);
         assert!((s.rms - (130.0f64 / 5.0).sqrt()).abs() < 1e-12);
     }
