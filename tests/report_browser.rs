@@ -647,3 +647,134 @@ fn bad_input_names_the_file_and_writes_no_page() {
     );
     assert!(!out.exists());
 }
+
+/// The browser checks can fail: a page that fetches, a picture that does not decode and a plot
+/// laid out with no size each trip them.
+#[test]
+fn the_browser_checks_catch_a_fetch_a_broken_picture_and_an_empty_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let page = |name: &str, body: &str| {
+        let p = dir.path().join(name);
+        let csp = "default-src 'none'; img-src data:; font-src data:; style-src 'unsafe-inline'";
+        std::fs::write(
+            &p,
+            format!(
+                "<!DOCTYPE html><html><head><meta http-equiv=\"Content-Security-Policy\" content=\"{csp}\"></head><body>\
+                 <svg class=\"plot\" width=\"100\" height=\"50\"><rect width=\"100\" height=\"50\"/></svg>{body}</body></html>"
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let good = page("good.html", "");
+    open_in_browser(&good);
+    for (name, body) in [
+        (
+            "fetch.html",
+            "<img src=\"http://192.0.2.1/x.png\" width=\"10\" height=\"10\">",
+        ),
+        (
+            "broken.html",
+            "<img src=\"data:image/png;base64,AAAA\" width=\"10\" height=\"10\">",
+        ),
+        (
+            "empty.html",
+            "<svg class=\"plot\" width=\"0\" height=\"0\"></svg>",
+        ),
+    ] {
+        let p = page(name, body);
+        let caught = std::panic::catch_unwind(|| open_in_browser(&p));
+        assert!(caught.is_err(), "{name} passed the browser checks");
+    }
+    // Without the CSP the request goes out (into the dead network): the net log has it.
+    let open = dir.path().join("open.html");
+    std::fs::write(
+        &open,
+        "<!DOCTYPE html><html><head></head><body><svg class=\"plot\" width=\"100\" height=\"50\"></svg>\
+         <link rel=\"stylesheet\" href=\"http://192.0.2.1/x.css\"></body></html>",
+    )
+    .unwrap();
+    let caught = std::panic::catch_unwind(|| open_in_browser(&open));
+    let message = caught
+        .err()
+        .and_then(|e| e.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    assert!(
+        message.contains("network requests") && message.contains("192.0.2.1"),
+        "{message}"
+    );
+}
+
+/// The screenshots of docs/report.md, taken by the same browser on the same kind of pages
+/// (a 24-frame shoot so the curves have some length): run with
+/// `cargo test -p facesolve --test report_browser -- --ignored screenshots`.
+#[test]
+#[ignore = "writes docs/img/report/*_html.png"]
+fn screenshots_for_the_docs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("shoot");
+    ok(&[
+        "synth",
+        "--preset",
+        "stereo-witness",
+        "--frames",
+        "24",
+        "--seed",
+        "1",
+        "--size",
+        "320x240",
+        "--shutter-samples",
+        "1",
+        "--vertex-albedo",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let shoot_toml = out.join("shoot.toml");
+    let solved = solved_run(&out, &dir.path().join("run"));
+    let report = dir.path().join("report");
+    ok(&[
+        "report",
+        "--shoot",
+        shoot_toml.to_str().unwrap(),
+        "--solved",
+        &format!("stereo={}", solved.display()),
+        "--solved",
+        &format!("artist={}", out.join("artist_matchmove.chan").display()),
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    // The calibration page of `facesolve demo`: the example rig against a drifted recalibration.
+    let demo = dir.path().join("demo");
+    ok(&["demo", "--out", demo.to_str().unwrap()]);
+    let calib = demo.join("calib-report");
+    let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/img/report");
+    for (page, png, height) in [
+        (
+            report.join("report.html"),
+            docs.join("report_html.png"),
+            2400,
+        ),
+        (
+            calib.join("report.html"),
+            docs.join("calib_report_html.png"),
+            2000,
+        ),
+    ] {
+        open_in_browser(&page);
+        let work = tempfile::tempdir().unwrap();
+        let status = Command::new(chromium())
+            .args(browser_args(&work.path().join("profile")))
+            .arg(format!("--window-size=1280,{height}"))
+            .arg("--hide-scrollbars")
+            .arg(format!("--screenshot={}", png.display()))
+            .arg(format!("file://{}", page.display()))
+            .output()
+            .expect("run chromium");
+        assert!(
+            status.status.success(),
+            "{}",
+            String::from_utf8_lossy(&status.stderr)
+        );
+        assert!(image::open(&png).unwrap().width() == 1280);
+    }
+}

@@ -166,6 +166,14 @@ pub fn distortion_names(lens: &LensModel) -> Vec<String> {
     }
 }
 
+/// A rotation's angle in degrees, through the quaternion: `Rotation3::angle`'s acos of the
+/// trace gives NaN when rounding puts the trace of a near-identity above 3.
+fn angle_deg(r: &nalgebra::Rotation3<f64>) -> f64 {
+    nalgebra::UnitQuaternion::from_rotation_matrix(r)
+        .angle()
+        .to_degrees()
+}
+
 /// Heat-map grid width (columns) for the page: fine enough for smooth maps, quick to compute.
 const GRID: usize = 120;
 /// Width of a heat map's image on the page.
@@ -198,7 +206,7 @@ fn summary(c: &NamedCamera) -> CameraSummary {
             .collect(),
         rt_cam_ref: m.rt_cam_ref.to_rt(),
         centre_ref_m: [centre.x, centre.y, centre.z],
-        rotation_from_ref_deg: m.rt_cam_ref.rotation.angle().to_degrees(),
+        rotation_from_ref_deg: angle_deg(&m.rt_cam_ref.rotation),
         fov_deg: FovDeg {
             horizontal: fov.horizontal_deg,
             vertical: fov.vertical_deg,
@@ -307,7 +315,7 @@ fn against(
             grid_points: g.count_finite(),
             fit_points: d.fit_points,
             focus_radius_px: d.focus_radius,
-            implied_rotation_deg: d.implied.rotation.angle().to_degrees(),
+            implied_rotation_deg: angle_deg(&d.implied.rotation),
             implied_translation_m: [t.x, t.y, t.z],
             pass: rms <= tol,
         },
@@ -689,6 +697,14 @@ mod tests {
         assert_eq!(r.pairs.len(), 1);
         assert!((r.pairs[0].baseline_m.unwrap() - 0.3).abs() < 1e-12);
         assert!(r.against.iter().all(|a| a.rms_px < 1e-9));
+        // Identical calibrations imply no rotation (a number, not NaN).
+        assert!(
+            r.against
+                .iter()
+                .all(|a| a.implied_rotation_deg.abs() < 1e-6),
+            "{:?}",
+            r.against
+        );
         assert!(
             r.cameras[0].distortion_max_px > 1.0,
             "k1 -0.1 bends the corners"

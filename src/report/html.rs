@@ -33,6 +33,7 @@ svg.plot { max-width: 100%; height: auto; display: block; }
 .strip { display: flex; flex-wrap: wrap; gap: 6px; }
 .strip figure { margin: 0; } .strip img { display: block; border: 1px solid #ccc; }
 .strip figcaption { font-size: 12px; }
+.strip figure.failed img { border: 3px solid #d62728; }
 .swatch { display: inline-block; width: 14px; height: 10px; margin-right: 4px; border: 1px solid #888; }
 tr:target { background: #fff4c2; }
 code { font-size: 13px; word-break: break-all; }

@@ -293,7 +293,8 @@ fn overlays_section(tracks: &[PageTrack], out: &mut String) -> Result<(), Report
                     .unwrap_or_default();
                 writeln!(
                     out,
-                    "<figure><a href=\"#frame-{frame}\">{}</a><figcaption>frame {frame}{reason}</figcaption></figure>",
+                    "<figure{}><a href=\"#frame-{frame}\">{}</a><figcaption>frame {frame}{reason}</figcaption></figure>",
+                    if failed.contains_key(frame) { " class=\"failed\"" } else { "" },
                     html::png_img(&png, w, h, &format!("{} {} frame {frame}", t.label, cam.camera))
                 )
                 .ok();
@@ -406,11 +407,13 @@ pub fn accuracy_page(page: &AccuracyPage) -> Result<String, ReportError> {
         .any(|t| t.comparison.all.point_mean_mm.is_some());
     let mut head = vec![
         PanelSpec {
+            include_zero: true,
             title: "rotation error (geodesic)".into(),
             unit: "degrees".into(),
             series: per_track(page.tracks, |e| Some(e.rotation_deg)),
         },
         PanelSpec {
+            include_zero: true,
             title: "translation error |dt|".into(),
             unit: "mm".into(),
             series: per_track(page.tracks, |e| Some(e.translation_mm)),
@@ -418,6 +421,7 @@ pub fn accuracy_page(page: &AccuracyPage) -> Result<String, ReportError> {
     ];
     if with_points {
         head.push(PanelSpec {
+            include_zero: true,
             title: "face point error (mean over points)".into(),
             unit: "mm".into(),
             series: per_track(page.tracks, |e| e.point_mean_mm),
@@ -431,12 +435,14 @@ pub fn accuracy_page(page: &AccuracyPage) -> Result<String, ReportError> {
     let axes = ["X", "Y", "Z"];
     let mut fig13: Vec<PanelSpec> = (0..3)
         .map(|k| PanelSpec {
+            include_zero: true,
             title: format!("Euler {} error", axes[k]),
             unit: "degrees".into(),
             series: per_track(page.tracks, move |e| Some(e.euler_error_deg[k])),
         })
         .collect();
     fig13.extend((0..3).map(|k| PanelSpec {
+        include_zero: true,
         title: format!("translation {} error", axes[k]),
         unit: "mm".into(),
         series: per_track(page.tracks, move |e| Some(e.translation_axis_mm[k])),
@@ -480,6 +486,7 @@ pub fn accuracy_page(page: &AccuracyPage) -> Result<String, ReportError> {
         .into_iter()
         .filter(|(_, _, s)| !s.is_empty())
         .map(|(title, unit, series)| PanelSpec {
+            include_zero: true,
             title: title.into(),
             unit: unit.into(),
             series,

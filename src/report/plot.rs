@@ -125,6 +125,7 @@ pub fn panel<DB: DrawingBackend>(
     y_label: &str,
     series: &[Series],
     bands: &[Band],
+    include_zero: bool,
 ) -> Drawn
 where
     DB::ErrorType: 'static,
@@ -156,8 +157,26 @@ where
     } else {
         (x0 - 1.0, x0 + 1.0)
     };
+    let (y0, y1) = if include_zero {
+        (y0.min(0.0), y1.max(0.0))
+    } else {
+        (y0, y1)
+    };
+    // A flat line gets a band of 2 % of its level (at least 0.001) around it, so the tick
+    // labels differ.
+    let min_span = (0.02 * y0.abs().max(y1.abs())).max(1e-3);
+    let (y0, y1) = if y1 - y0 < min_span {
+        let mid = 0.5 * (y0 + y1);
+        if include_zero && y0 >= 0.0 {
+            (0.0, min_span)
+        } else {
+            (mid - 0.5 * min_span, mid + 0.5 * min_span)
+        }
+    } else {
+        (y0, y1)
+    };
     // Headroom for the legend in the upper right.
-    let span = (y1 - y0).max(1e-6);
+    let span = y1 - y0;
     let (y0, y1) = (y0 - 0.05 * span, y1 + 0.45 * span);
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FONT, 20))
@@ -218,7 +237,7 @@ where
     let rows = panels.len().div_ceil(cols.max(1));
     let areas = root.split_evenly((rows, cols.max(1)));
     for (p, area) in panels.iter().zip(&areas) {
-        panel(area, &p.title, &p.unit, &p.series, bands)?;
+        panel(area, &p.title, &p.unit, &p.series, bands, p.include_zero)?;
     }
     Ok(())
 }
@@ -226,6 +245,8 @@ where
 /// One panel of a figure.
 #[derive(Clone, Debug)]
 pub struct PanelSpec {
+    /// The y axis reaches 0 (error magnitudes, signed errors), or only spans the data.
+    pub include_zero: bool,
     pub title: String,
     pub unit: String,
     pub series: Vec<Series>,
@@ -381,11 +402,13 @@ pub fn write_error_plot(path: &Path, tracks: &[Compared]) -> Result<(), ReportEr
     }
     let mut panels = vec![
         PanelSpec {
+            include_zero: true,
             title: "rotation error (camera axes)".into(),
             unit: "degrees".into(),
             series: rotation,
         },
         PanelSpec {
+            include_zero: true,
             title: "translation error (camera axes)".into(),
             unit: "mm".into(),
             series: translation,
@@ -393,6 +416,7 @@ pub fn write_error_plot(path: &Path, tracks: &[Compared]) -> Result<(), ReportEr
     ];
     if with_points {
         panels.push(PanelSpec {
+            include_zero: true,
             title: "face point error".into(),
             unit: "mm".into(),
             series: point,
@@ -452,6 +476,7 @@ pub fn channel_panels(reference: &Track, tracks: &[Compared]) -> Vec<PanelSpec> 
                 });
             }
             PanelSpec {
+                include_zero: false,
                 title: CHANNELS[k].into(),
                 unit: if k < 3 { "mm" } else { "degrees" }.into(),
                 series,
@@ -518,7 +543,7 @@ mod tests {
             points: vec![(1.0, 0.5), (2.0, f64::NAN), (3.0, 1.5), (4.0, 1.0)],
         }];
         let b = bands(vec![2], vec![3], Vec::new(), Vec::new());
-        let text = svg(600, 300, |root| panel(root, "t", "mm", &series, &b)).unwrap();
+        let text = svg(600, 300, |root| panel(root, "t", "mm", &series, &b, true)).unwrap();
         assert!(text.starts_with("<svg"), "{}", &text[..80]);
         assert!(text.contains("<polyline"), "a line is drawn");
         assert!(text.contains("font-family=\"facesolve-plot\""));
@@ -538,7 +563,29 @@ mod tests {
             colour: BLACK,
             points: vec![(1.0, f64::NAN)],
         }];
-        let text = svg(300, 200, |root| panel(root, "jaw", "deg", &empty, &[])).unwrap();
+        let text = svg(300, 200, |root| {
+            panel(root, "jaw", "deg", &empty, &[], true)
+        })
+        .unwrap();
         assert!(text.contains("jaw: no data"));
+        // A flat line still gets distinct tick labels.
+        let flat = [Series {
+            label: "w".into(),
+            colour: BLACK,
+            points: (0..5).map(|f| (f as f64, 0.02)).collect(),
+        }];
+        for zero in [true, false] {
+            let text = svg(600, 300, |root| panel(root, "w", "", &flat, &[], zero)).unwrap();
+            // The y axis' labels are the right-aligned numbers.
+            let labels: std::collections::BTreeSet<&str> = text
+                .split("</text>")
+                .filter_map(|t| t.rsplit_once("<text ").map(|(_, t)| t))
+                .filter(|t| t.contains("text-anchor=\"end\""))
+                .filter_map(|t| t.rsplit('>').next())
+                .map(str::trim)
+                .filter(|t| t.parse::<f64>().is_ok())
+                .collect();
+            assert!(labels.len() >= 4, "zero {zero}: {labels:?}");
+        }
     }
 }
