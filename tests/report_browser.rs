@@ -745,7 +745,12 @@ fn screenshots_for_the_docs() {
     ]);
     // The calibration page of `facesolve demo`: the example rig against a drifted recalibration.
     let demo = dir.path().join("demo");
-    ok(&["demo", "--out", demo.to_str().unwrap()]);
+    ok(&[
+        "demo",
+        "--calibration-only",
+        "--out",
+        demo.to_str().unwrap(),
+    ]);
     let calib = demo.join("calib-report");
     let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/img/report");
     for (page, png, height) in [

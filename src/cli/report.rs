@@ -256,7 +256,21 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             "compared"
         );
     }
-    let runs: Vec<Option<PathBuf>> = specs.iter().map(|s| run_dir(&s.path)).collect();
+    // A run directory belongs to the first track read from it (`facesolve solve` writes
+    // solved.json and baseline_pnp.json side by side; its records and overlays are the solve's).
+    let mut seen: Vec<PathBuf> = Vec::new();
+    let runs: Vec<Option<PathBuf>> = specs
+        .iter()
+        .map(|s| {
+            let dir = run_dir(&s.path)?;
+            let key = dir.canonicalize().unwrap_or_else(|_| dir.clone());
+            if seen.contains(&key) {
+                return None;
+            }
+            seen.push(key);
+            Some(dir)
+        })
+        .collect();
     let records: Vec<Option<FrameRecords>> = runs
         .iter()
         .map(|r| {
