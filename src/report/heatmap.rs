@@ -59,6 +59,9 @@ fn tick_label(v: f64, vmax: f64) -> String {
     }
 }
 
+/// An image area in canvas pixels: `(x, y, width, height)`.
+type Area = (i32, i32, u32, u32);
+
 /// A first guess of the canvas that gives an image area of `img` pixels.
 fn canvas(img: (u32, u32)) -> (u32, u32) {
     (
@@ -68,7 +71,7 @@ fn canvas(img: (u32, u32)) -> (u32, u32) {
 }
 
 /// The canvas that turns the image area `got` of canvas `guess` into `want`.
-fn fit(guess: (u32, u32), want: (u32, u32), got: (i32, i32, u32, u32)) -> (u32, u32) {
+fn fit(guess: (u32, u32), want: (u32, u32), got: Area) -> (u32, u32) {
     (
         (guess.0 as i64 + want.0 as i64 - got.2 as i64).max(1) as u32,
         (guess.1 as i64 + want.1 as i64 - got.3 as i64).max(1) as u32,
@@ -82,7 +85,7 @@ fn frame<DB: DrawingBackend>(
     vmax: f64,
     title: &str,
     unit: &str,
-) -> Result<(i32, i32, u32, u32), Box<dyn std::error::Error>>
+) -> Result<Area, Box<dyn std::error::Error>>
 where
     DB::ErrorType: 'static,
 {
@@ -146,7 +149,7 @@ fn heat_image(
     vmax: f64,
     title: &str,
     size: (u32, u32),
-) -> Result<(image::RgbImage, (i32, i32, u32, u32)), String> {
+) -> Result<(image::RgbImage, Area), String> {
     // Lay out once, then grow the canvas by what the labels took, so the image area is `size`.
     let draw = |canvas: (u32, u32)| {
         let mut area = (0, 0, 0, 0);
