@@ -2,11 +2,13 @@
 //! stereo-witness shoot (`facesolve synth`), solves it (`facesolve solve`), compares the solve,
 //! the PnP baseline and the artist matchmove with the ground truth (`facesolve report`) and
 //! prints their headline errors; then it validates the calibration of the example stereo
-//! witness rig (cameras/examples/stereo-witness).
+//! witness rig (cameras/examples/stereo-witness), ending in the calibration report page
+//! (`facesolve calib report`).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use facesolve::report::calibration::CalibOptions;
 use facesolve_cameras::example_rig::STEREO_WITNESS;
 use facesolve_cameras::validate::DiffOptions;
 
@@ -64,6 +66,7 @@ fn headline(report: &Path) -> anyhow::Result<(String, String)> {
             s["rotation_deg"]["count"]
         )
     };
+    // The first solved track is report.json's top level, the baseline under "baseline".
     Ok((pick(&v), pick(&v["baseline"])))
 }
 
@@ -136,7 +139,7 @@ fn solve_demo(dir: &Path, frames: u32, seed: u64) -> anyhow::Result<()> {
     say!("  deep-energy solve: {solve}");
     say!("  PnP baseline:      {baseline}");
     say!("  artist matchmove:  {artist}");
-    say!("  report: {}", report.join("report.md").display());
+    say!("  report: {}", report.join("report.html").display());
     say!("  overlays: {}", run.join("overlays").display());
     say!();
     Ok(())
@@ -202,10 +205,32 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     written.push(png);
     say!();
 
+    // The same checks as one page to hand on: the rig against the drifted recalibration.
+    let report_dir = dir.join("calib-report");
+    say!(
+        "== facesolve calib report {} {} --against {} {} --out {}",
+        p0.display(),
+        p1.display(),
+        drift_path.display(),
+        p1.display(),
+        report_dir.display()
+    );
+    let page = calib::report(
+        &[p0.clone(), p1.clone()],
+        &[drift_path.clone(), p1.clone()],
+        &CalibOptions::default(),
+        &report_dir,
+    )?;
+    written.push(report_dir.join("report.json"));
+    written.push(page.clone());
+    say!();
+
     say!("wrote:");
     for p in &written {
         say!("  {}", p.display());
     }
+    say!();
+    say!("calibration report: {}", page.display());
     Ok(())
 }
 
