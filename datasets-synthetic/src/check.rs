@@ -10,12 +10,11 @@ use facesolve::networks::detector::FaceDetector;
 use facesolve::networks::landmarks::{FaceMeshLandmarks, landmarks_in_plate};
 use facesolve::networks::{ModelStore, Network};
 use facesolve::rig::demo::CANONICAL_VERTICES;
-use facesolve::rig::{EulerXyz, JawPose, Rig, RigParams, Weights};
+use facesolve::rig::Rig;
 use facesolve_cameras::{PlatePattern, Shoot};
-use nalgebra::Vector3;
 
 use crate::SynthError;
-use crate::truth::{TruthFile, TruthFrame};
+use crate::truth::{read_truth, truth_params};
 
 /// FaceMesh's face-presence probability above which the crop holds a face.
 pub const MIN_PRESENCE: f64 = 0.5;
@@ -77,17 +76,6 @@ fn net_err(e: impl std::fmt::Display) -> SynthError {
     SynthError::Options(format!("networks: {e}"))
 }
 
-fn truth_params(t: &TruthFrame) -> RigParams {
-    RigParams {
-        pose: t.pose(),
-        jaw: JawPose {
-            rotation: EulerXyz::from_array(t.jaw.rotation_xyz_rad),
-            translation: Vector3::from(t.jaw.translation_m),
-        },
-        weights: Weights(t.weights.iter().map(|w| w.1).collect()),
-    }
-}
-
 /// The networks loaded once, for checking several shoots.
 pub struct Networks {
     detector: FaceDetector<Network>,
@@ -139,8 +127,10 @@ impl Networks {
                 .as_deref()
                 .ok_or_else(|| SynthError::Options("the shoot has no truth_json".into()))?,
         );
-        let truth = TruthFile::read(&truth_path)?;
-        let rig = Rig::load(&truth.rig)?;
+        let truth = read_truth(&truth_path)?;
+        let rig_spec = (truth.rig.as_deref())
+            .ok_or_else(|| SynthError::Options(format!("{}: no rig", truth_path.display())))?;
+        let rig = Rig::load(rig_spec)?;
         let mut report = DetectionReport::default();
         for entry in &shoot.manifest.camera {
             let camera = shoot
@@ -152,8 +142,8 @@ impl Networks {
             })?;
             let pattern = PlatePattern::parse(pattern)
                 .map_err(|e| SynthError::Camera(format!("{}: {e}", entry.name)))?;
-            for t in &truth.frames {
-                let path = shoot.resolve(&pattern.path(t.frame));
+            for (&frame, t) in &truth.track.frames {
+                let path = shoot.resolve(&pattern.path(frame));
                 let rgb = image::open(&path)
                     .map_err(|e| SynthError::Format {
                         path: path.clone(),
@@ -177,16 +167,15 @@ impl Networks {
                     ];
                 }
                 let (score, presence) = self.check_plate(&rgb, face)?;
+                let occluded = t.occluded.unwrap_or(false);
                 tracing::debug!(
-                    "{} frame {}: occluded {}, score {score:?}, presence {presence:?}",
+                    "{} frame {frame}: occluded {occluded}, score {score:?}, presence {presence:?}",
                     entry.name,
-                    t.frame,
-                    t.occluded
                 );
                 report.plates.push(PlateDetection {
                     camera: entry.name.clone(),
-                    frame: t.frame,
-                    occluded: t.occluded,
+                    frame,
+                    occluded,
                     score,
                     presence,
                 });

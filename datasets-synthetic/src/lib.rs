@@ -32,7 +32,7 @@ use actor::Hand;
 use albedo::ActorAlbedo;
 use performance::Performance;
 use plates::{Photometry, PlateCamera};
-use truth::{TruthFile, TruthFrame};
+use facesolve::report::track::{Matchmove, Track};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
@@ -51,6 +51,8 @@ pub enum SynthError {
     Albedo(String),
     #[error(transparent)]
     Rig(#[from] facesolve::rig::RigError),
+    #[error(transparent)]
+    Track(#[from] facesolve::report::ReportError),
     #[error(transparent)]
     Render(#[from] facesolve::render::RenderError),
     #[error(transparent)]
@@ -474,32 +476,28 @@ impl Generator {
                 Ok(())
             })?;
         let names = self.plate_rig.blendshape_names().to_vec();
-        let mut truth = Vec::new();
-        for &f in &frames {
-            let p = self.params(f as f64);
-            let ev = self.performance.events(f);
-            truth.push(TruthFrame::from_params(
-                f,
-                &p,
-                &names,
-                (ev.occluded, ev.fast_turn, ev.relit),
-            ));
-        }
-        let poses: Vec<(i64, Pose)> = truth.iter().map(|t| (t.frame, t.pose())).collect();
-        truth::write_chan(&out.join("matchmove.chan"), &poses)?;
+        let truth = Track {
+            source: out.join("matchmove.json"),
+            frames: (frames.iter())
+                .map(|&f| {
+                    let ev = self.performance.events(f);
+                    let flags = (ev.occluded, ev.fast_turn, ev.relit);
+                    (f, truth::truth_frame(&self.params(f as f64), &names, flags))
+                })
+                .collect(),
+        };
+        truth::write_chan(&out.join("matchmove.chan"), &truth)?;
         truth::write_chan(
             &out.join("artist_matchmove.chan"),
-            &truth::artist_poses(&poses, self.options.fps, self.options.seed),
+            &truth::artist_track(&truth, self.options.fps, self.options.seed),
         )?;
-        let file = TruthFile {
-            fps: self.options.fps,
-            reference_camera: self.cameras[0].name.clone(),
-            rig: SOLVER_RIG.into(),
-            frames: truth,
+        let file = Matchmove {
+            fps: Some(self.options.fps),
+            reference_camera: Some(self.cameras[0].name.clone()),
+            rig: Some(SOLVER_RIG.into()),
+            track: truth,
         };
-        let json_path = out.join("matchmove.json");
-        let json = serde_json::to_string_pretty(&file).expect("truth serialises");
-        std::fs::write(&json_path, json).map_err(|e| SynthError::io(&json_path, e))?;
+        file.write(&out.join("matchmove.json"))?;
         let manifest = ShootManifest {
             shoot: ShootInfo {
                 name: format!(

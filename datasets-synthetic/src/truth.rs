@@ -1,141 +1,55 @@
 //! Ground-truth files: `matchmove.chan`, `matchmove.json` and `artist_matchmove.chan`
 //! (formats in docs/shoot.md; units, axes and rotation order in docs/conventions.md,
-//! "Synthetic shoots").
+//! "Synthetic shoots"). The readers and writers are `facesolve::report::track`'s; this module
+//! only builds the frames and the artist's error.
 
 use std::path::Path;
 
-use facesolve::rig::{EulerXyz, Pose, RigParams};
+use facesolve::report::track::{ChanNumbers, Matchmove, Track, TrackFrame, write_chan_with};
+use facesolve::rig::{EulerXyz, Pose, RigParams, Weights};
 use nalgebra::Vector3;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use crate::SynthError;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TruthJaw {
-    pub rotation_xyz_rad: [f64; 3],
-    pub translation_m: [f64; 3],
-}
+/// The ground truth's `.chan` numbers: nine decimals (a nanometre, a nano-degree).
+pub const CHAN_NUMBERS: ChanNumbers = ChanNumbers::Decimals(9);
 
-/// One frame of `matchmove.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TruthFrame {
-    pub frame: i64,
-    /// Head pose in the reference camera's frame: `x_ref = R x_rig + t`, `R = Rz Ry Rx`.
-    pub rotation_xyz_rad: [f64; 3],
-    pub translation_m: [f64; 3],
-    pub jaw: TruthJaw,
-    /// Every blendshape weight, by name, in the rig's order.
-    pub weights: Vec<(String, f64)>,
-    /// A hand hides the lower face (the detector is expected to fail).
-    pub occluded: bool,
-    pub fast_turn: bool,
-    pub relit: bool,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TruthFile {
-    pub fps: f64,
-    pub reference_camera: String,
-    /// The rig the parameters drive (`Rig::load` spec).
-    pub rig: String,
-    pub frames: Vec<TruthFrame>,
-}
-
-impl TruthFrame {
-    pub fn pose(&self) -> Pose {
-        Pose {
-            rotation: EulerXyz::from_array(self.rotation_xyz_rad),
-            translation: Vector3::from(self.translation_m),
-        }
-    }
-
-    pub fn from_params(
-        frame: i64,
-        p: &RigParams,
-        names: &[String],
-        flags: (bool, bool, bool),
-    ) -> Self {
-        Self {
-            frame,
-            rotation_xyz_rad: p.pose.rotation.as_array(),
-            translation_m: p.pose.translation.into(),
-            jaw: TruthJaw {
-                rotation_xyz_rad: p.jaw.rotation.as_array(),
-                translation_m: p.jaw.translation.into(),
-            },
-            weights: names
-                .iter()
-                .cloned()
-                .zip(p.weights.0.iter().copied())
-                .collect(),
-            occluded: flags.0,
-            fast_turn: flags.1,
-            relit: flags.2,
-        }
+/// One frame of `matchmove.json`: every field set. `flags` are (occluded, fast turn, relit).
+pub fn truth_frame(p: &RigParams, names: &[String], flags: (bool, bool, bool)) -> TrackFrame {
+    TrackFrame {
+        pose: p.pose,
+        jaw: Some(p.jaw),
+        weights: Some(names.iter().cloned().zip(p.weights.0.iter().copied()).collect()),
+        occluded: Some(flags.0),
+        fast_turn: Some(flags.1),
+        relit: Some(flags.2),
     }
 }
 
-impl TruthFile {
-    pub fn read(path: &Path) -> Result<Self, SynthError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SynthError::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| SynthError::Format {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+/// The rig parameters of a ground-truth frame (no jaw or weights: neutral).
+pub fn truth_params(f: &TrackFrame) -> RigParams {
+    RigParams {
+        pose: f.pose,
+        jaw: f.jaw.unwrap_or_default(),
+        weights: Weights(f.weights.iter().flatten().map(|w| w.1).collect()),
     }
 }
 
-/// One line of a .chan: `frame tx ty tz rx ry rz`, metres and degrees.
-pub fn chan_line(frame: i64, pose: &Pose) -> String {
-    let r = pose.rotation.as_array().map(f64::to_degrees);
-    let t = pose.translation;
-    format!(
-        "{frame} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
-        t.x, t.y, t.z, r[0], r[1], r[2]
-    )
+/// Reads a shoot's `matchmove.json`.
+pub fn read_truth(path: &Path) -> Result<Matchmove, SynthError> {
+    Ok(Matchmove::read(path)?)
 }
 
-pub fn write_chan(path: &Path, poses: &[(i64, Pose)]) -> Result<(), SynthError> {
-    let mut s = String::new();
-    for (f, p) in poses {
-        s.push_str(&chan_line(*f, p));
-    }
-    std::fs::write(path, s).map_err(|e| SynthError::io(path, e))
-}
-
-/// Reads a .chan written by `write_chan` (or Nuke): 7 numbers per non-empty line.
-pub fn read_chan(path: &Path) -> Result<Vec<(i64, Pose)>, SynthError> {
-    let text = std::fs::read_to_string(path).map_err(|e| SynthError::io(path, e))?;
-    let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let v: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
-        let v = match v {
-            Ok(v) if v.len() == 7 => v,
-            _ => {
-                return Err(SynthError::Format {
-                    path: path.to_path_buf(),
-                    message: format!("line {}: expected `frame tx ty tz rx ry rz`", n + 1),
-                });
-            }
-        };
-        out.push((
-            v[0] as i64,
-            Pose {
-                rotation: EulerXyz::new(v[4].to_radians(), v[5].to_radians(), v[6].to_radians()),
-                translation: Vector3::new(v[1], v[2], v[3]),
-            },
-        ));
-    }
-    Ok(out)
+/// Writes a ground-truth `.chan` (nine decimals).
+pub fn write_chan(path: &Path, track: &Track) -> Result<(), SynthError> {
+    Ok(write_chan_with(path, track, CHAN_NUMBERS)?)
 }
 
 /// Hand-tracking style error: a slow drift (a few mm, under a degree) plus per-frame jitter.
-pub fn artist_poses(truth: &[(i64, Pose)], fps: f64, seed: u64) -> Vec<(i64, Pose)> {
+/// The result holds head poses only, as a `.chan` does.
+pub fn artist_track(truth: &Track, fps: f64, seed: u64) -> Track {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xA271_57A7);
     let mut slow = || {
         let f = 0.05 + 0.25 * rng.random::<f64>();
@@ -149,10 +63,10 @@ pub fn artist_poses(truth: &[(i64, Pose)], fps: f64, seed: u64) -> Vec<(i64, Pos
         let u2: f64 = rng.random::<f64>();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     };
-    let first = truth.first().map(|t| t.0).unwrap_or(0);
-    truth
-        .iter()
-        .map(|(f, p)| {
+    let first = truth.frames.keys().next().copied().unwrap_or(0);
+    let frames = (truth.frames.iter())
+        .map(|(f, tf)| {
+            let p = &tf.pose;
             let t = (*f - first) as f64 / fps;
             let d = |k: usize| (std::f64::consts::TAU * drift[k].0 * t + drift[k].1).sin();
             let dt = Vector3::new(0.003 * d(0), 0.003 * d(1), 0.006 * d(2))
@@ -160,48 +74,53 @@ pub fn artist_poses(truth: &[(i64, Pose)], fps: f64, seed: u64) -> Vec<(i64, Pos
             let dr = Vector3::new(0.5 * d(3), 0.5 * d(4), 0.3 * d(5)).map(f64::to_radians)
                 + Vector3::new(gauss(), gauss(), gauss()) * 0.1f64.to_radians();
             let r = p.rotation.as_array();
-            (
-                *f,
-                Pose {
-                    rotation: EulerXyz::new(r[0] + dr.x, r[1] + dr.y, r[2] + dr.z),
-                    translation: p.translation + dt,
-                },
-            )
+            let pose = Pose {
+                rotation: EulerXyz::new(r[0] + dr.x, r[1] + dr.y, r[2] + dr.z),
+                translation: p.translation + dt,
+            };
+            (*f, TrackFrame::pose_only(pose))
         })
-        .collect()
+        .collect();
+    Track {
+        source: truth.source.clone(),
+        frames,
+    }
 }
 
 #[cfg(test)]
 mod tests {
+    use facesolve::report::track::read_chan;
+
     use super::*;
 
     #[test]
     fn chan_round_trips_and_artist_error_is_small_but_nonzero() {
         let dir = tempfile::tempdir().unwrap();
-        let poses: Vec<(i64, Pose)> = (1..=30)
-            .map(|f| {
-                (
-                    f,
-                    Pose {
+        let p = dir.path().join("m.chan");
+        let truth = Track {
+            source: p.clone(),
+            frames: (1..=30)
+                .map(|f| {
+                    let pose = Pose {
                         rotation: EulerXyz::new(3.0, 0.1 * f as f64 / 30.0, -0.05),
                         translation: Vector3::new(0.01, -0.02, 0.9),
-                    },
-                )
-            })
-            .collect();
-        let p = dir.path().join("m.chan");
-        write_chan(&p, &poses).unwrap();
+                    };
+                    (f, TrackFrame::pose_only(pose))
+                })
+                .collect(),
+        };
+        write_chan(&p, &truth).unwrap();
         let back = read_chan(&p).unwrap();
-        assert_eq!(back.len(), 30);
-        for ((fa, a), (fb, b)) in poses.iter().zip(&back) {
+        assert_eq!(back.frames.len(), 30);
+        for ((fa, a), (fb, b)) in truth.frames.iter().zip(&back.frames) {
             assert_eq!(fa, fb);
-            assert!((a.translation - b.translation).norm() < 1e-8);
-            assert!((a.matrix() - b.matrix()).norm() < 1e-8);
+            assert!((a.pose.translation - b.pose.translation).norm() < 1e-8);
+            assert!((a.pose.matrix() - b.pose.matrix()).norm() < 1e-8);
         }
-        let art = artist_poses(&poses, 24.0, 5);
+        let art = artist_track(&truth, 24.0, 5);
         let mut max_t: f64 = 0.0;
-        for ((_, a), (_, b)) in poses.iter().zip(&art) {
-            let e = (a.translation - b.translation).norm();
+        for (a, b) in truth.frames.values().zip(art.frames.values()) {
+            let e = (a.pose.translation - b.pose.translation).norm();
             max_t = max_t.max(e);
             assert!(e < 0.02, "{e}");
         }
@@ -209,5 +128,17 @@ mod tests {
         std::fs::write(&p, "1 2 3\n").unwrap();
         let e = read_chan(&p).unwrap_err().to_string();
         assert!(e.contains("m.chan") && e.contains("line 1"), "{e}");
+    }
+
+    #[test]
+    fn truth_frames_give_back_their_parameters() {
+        let mut p = RigParams::default();
+        p.pose.translation = Vector3::new(0.0, 0.01, 0.8);
+        p.jaw.rotation = EulerXyz::new(0.2, 0.0, 0.0);
+        p.weights = Weights(vec![0.25, 0.5]);
+        let names = ["a".to_string(), "b".to_string()];
+        let f = truth_frame(&p, &names, (true, false, true));
+        assert_eq!(truth_params(&f), p);
+        assert_eq!((f.occluded, f.fast_turn, f.relit), (Some(true), Some(false), Some(true)));
     }
 }

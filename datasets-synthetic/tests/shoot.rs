@@ -6,12 +6,11 @@
 use std::path::Path;
 use std::process::Command;
 
-use facesolve::rig::{EulerXyz, JawPose, RigParams, Weights};
 use facesolve_calib::CameraModel;
 use facesolve_cameras::Shoot;
-use facesolve_synthetic::truth::{TruthFile, read_chan};
+use facesolve::report::track::read_chan;
+use facesolve_synthetic::truth::{read_truth, truth_params};
 use facesolve_synthetic::{Generator, Preset, SynthOptions};
-use nalgebra::Vector3;
 
 fn small(preset: Preset, seed: u64) -> SynthOptions {
     let mut o = SynthOptions::new(preset, 4, seed, (160, 120));
@@ -136,20 +135,25 @@ fn manifest_and_ground_truth_read_back() {
     for c in shoot.cameras.iter() {
         assert_eq!(shoot.cameras.plate_paths(&c.name).unwrap().len(), 4);
     }
-    let truth = TruthFile::read(&dir.path().join("matchmove.json")).unwrap();
-    assert_eq!(truth.frames.len(), 4);
-    assert!(truth.frames.iter().any(|f| f.occluded));
-    assert!(truth.frames.iter().any(|f| !f.occluded));
+    let truth = read_truth(&dir.path().join("matchmove.json")).unwrap();
+    assert_eq!(truth.rig.as_deref(), Some("demo"));
+    assert_eq!(truth.reference_camera.as_deref(), Some("cam0"));
+    let frames = &truth.track.frames;
+    assert_eq!(frames.len(), 4);
+    assert!(frames.values().any(|f| f.occluded == Some(true)));
+    assert!(frames.values().any(|f| f.occluded == Some(false)));
     assert_eq!(
-        truth.frames[0].weights.len(),
+        frames.values().next().unwrap().weights.as_ref().unwrap().len(),
         g.plate_rig.blendshape_names().len()
     );
     let chan = read_chan(&dir.path().join("matchmove.chan")).unwrap();
     let artist = read_chan(&dir.path().join("artist_matchmove.chan")).unwrap();
-    for ((t, c), (_, a)) in truth.frames.iter().zip(&chan).zip(&artist) {
-        assert!((t.pose().matrix() - c.1.matrix()).norm() < 1e-7);
-        assert!((t.pose().translation - c.1.translation).norm() < 1e-8);
-        let drift = (a.translation - c.1.translation).norm();
+    let rows = frames.iter().zip(&chan.frames).zip(&artist.frames);
+    for (((ft, t), (fc, c)), (_, a)) in rows {
+        assert_eq!(ft, fc);
+        assert!((t.pose.matrix() - c.pose.matrix()).norm() < 1e-7);
+        assert!((t.pose.translation - c.pose.translation).norm() < 1e-8);
+        let drift = (a.pose.translation - c.pose.translation).norm();
         assert!(drift > 1e-5 && drift < 0.02, "{drift}");
     }
 }
@@ -159,22 +163,17 @@ fn ground_truth_rig_lands_where_the_plate_renderer_put_it() {
     let dir = tempfile::tempdir().unwrap();
     let g = Generator::new(small(Preset::TriRig, 9)).unwrap();
     g.write(dir.path(), &|| {}).unwrap();
-    let truth = TruthFile::read(&dir.path().join("matchmove.json")).unwrap();
-    let frame = truth.frames.iter().find(|f| !f.occluded).unwrap();
-    let params = RigParams {
-        pose: frame.pose(),
-        jaw: JawPose {
-            rotation: EulerXyz::from_array(frame.jaw.rotation_xyz_rad),
-            translation: Vector3::from(frame.jaw.translation_m),
-        },
-        weights: Weights(frame.weights.iter().map(|w| w.1).collect()),
-    };
+    let truth = read_truth(&dir.path().join("matchmove.json")).unwrap();
+    let (&frame_no, frame) = (truth.track.frames.iter())
+        .find(|f| f.1.occluded == Some(false))
+        .unwrap();
+    let params = truth_params(frame);
     let mesh = g.plate_mesh(&params).unwrap();
     for (ci, cam) in g.cameras.iter().enumerate() {
         let written =
             CameraModel::read(&dir.path().join(format!("cameras/{}.cameramodel", cam.name)))
                 .unwrap();
-        let (_, render) = g.render_hi(ci, frame.frame).unwrap();
+        let (_, render) = g.render_hi(ci, frame_no).unwrap();
         let render = render.expect("one shutter sample gives the middle render");
         let mut errors = Vec::new();
         for (i, x) in mesh.positions.iter().enumerate() {

@@ -284,11 +284,8 @@ mod tests {
                     (
                         *f,
                         TrackFrame {
-                            pose: *p,
-                            jaw: None,
-                            weights: None,
                             occluded: *o,
-                            fast_turn: None,
+                            ..TrackFrame::pose_only(*p)
                         },
                     )
                 })

@@ -1,6 +1,9 @@
 //! Head tracks: per-frame rigid head pose in the reference camera's frame, optionally jaw,
 //! blendshape weights and occlusion flags. Formats: docs/shoot.md; units, axes and rotation order:
 //! docs/conventions.md, "Synthetic shoots" (the `.chan` is metres and degrees, `R = Rz Ry Rx`).
+//!
+//! The one home of the Nuke `.chan` and `matchmove.json` readers and writers: `facesolve report`
+//! reads them here, and `facesolve-synthetic` writes its ground truth through them.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -24,6 +27,22 @@ pub struct TrackFrame {
     pub occluded: Option<bool>,
     /// The frame is part of a fast head turn (`matchmove.json`'s `fast_turn`).
     pub fast_turn: Option<bool>,
+    /// The frame is lit by the changed light (`matchmove.json`'s `relit`).
+    pub relit: Option<bool>,
+}
+
+impl TrackFrame {
+    /// A frame with only a head pose, as a `.chan` holds it.
+    pub fn pose_only(pose: Pose) -> Self {
+        Self {
+            pose,
+            jaw: None,
+            weights: None,
+            occluded: None,
+            fast_turn: None,
+            relit: None,
+        }
+    }
 }
 
 /// A head track, frames in increasing order.
@@ -147,14 +166,7 @@ pub fn parse_chan_with(
             rotation: order.euler(v[4].to_radians(), v[5].to_radians(), v[6].to_radians()),
             translation: Vector3::new(v[1], v[2], v[3]),
         };
-        let entry = TrackFrame {
-            pose,
-            jaw: None,
-            weights: None,
-            occluded: None,
-            fast_turn: None,
-        };
-        if frames.insert(frame, entry).is_some() {
+        if frames.insert(frame, TrackFrame::pose_only(pose)).is_some() {
             return Err(line_err(format!("frame {frame} appears twice")));
         }
     }
@@ -174,32 +186,112 @@ pub fn read_chan(path: &Path) -> Result<Track, ReportError> {
     parse_chan(&read_text(path)?, path)
 }
 
+/// How a `.chan` writer prints its numbers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ChanNumbers {
+    /// Shortest round-trip form: reading the file back gives the same numbers bit for bit.
+    #[default]
+    Shortest,
+    /// A fixed number of decimals (the synthetic shoots' ground truth uses 9).
+    Decimals(usize),
+}
+
 /// The `.chan` text of a track: metres and degrees, shortest round-trip numbers.
 pub fn chan_text(track: &Track) -> String {
+    chan_text_with(track, ChanNumbers::Shortest)
+}
+
+/// The `.chan` text of a track, numbers printed as `numbers` says.
+pub fn chan_text_with(track: &Track, numbers: ChanNumbers) -> String {
     let mut s = String::new();
     for (frame, f) in &track.frames {
         let r = f.pose.rotation.as_array().map(f64::to_degrees);
         let t = f.pose.translation;
-        writeln!(
-            s,
-            "{frame} {} {} {} {} {} {}",
-            t.x, t.y, t.z, r[0], r[1], r[2]
-        )
-        .expect("writing to a String");
+        let row = [t.x, t.y, t.z, r[0], r[1], r[2]];
+        write!(s, "{frame}").expect("writing to a String");
+        for v in row {
+            match numbers {
+                ChanNumbers::Shortest => write!(s, " {v}"),
+                ChanNumbers::Decimals(d) => write!(s, " {v:.d$}"),
+            }
+            .expect("writing to a String");
+        }
+        s.push('\n');
     }
     s
 }
 
 pub fn write_chan(path: &Path, track: &Track) -> Result<(), ReportError> {
-    std::fs::write(path, chan_text(track)).map_err(|e| ReportError::Write {
+    write_chan_with(path, track, ChanNumbers::Shortest)
+}
+
+pub fn write_chan_with(path: &Path, track: &Track, numbers: ChanNumbers) -> Result<(), ReportError> {
+    write_text(path, &chan_text_with(track, numbers))
+}
+
+fn write_text(path: &Path, text: &str) -> Result<(), ReportError> {
+    std::fs::write(path, text).map_err(|e| ReportError::Write {
         path: path.to_path_buf(),
         message: e.to_string(),
     })
 }
 
-// The subset of docs/shoot.md's `matchmove.json` a track needs; other keys are ignored.
+/// A `matchmove.json` (docs/shoot.md): the track, and the shoot's frame rate, reference camera
+/// and rig where the file names them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Matchmove {
+    pub fps: Option<f64>,
+    pub reference_camera: Option<String>,
+    /// The rig the parameters drive (a `Rig::load` spec).
+    pub rig: Option<String>,
+    pub track: Track,
+}
+
+impl Matchmove {
+    pub fn read(path: &Path) -> Result<Self, ReportError> {
+        parse_matchmove(&read_text(path)?, path)
+    }
+
+    /// The file's text: pretty-printed, numbers in shortest round-trip form, no trailing newline
+    /// (the synthetic shoots' bytes are pinned by their determinism test).
+    pub fn json_text(&self) -> String {
+        let file = JsonFile {
+            fps: self.fps,
+            reference_camera: self.reference_camera.clone(),
+            rig: self.rig.clone(),
+            frames: (self.track.frames.iter())
+                .map(|(frame, f)| JsonFrame {
+                    frame: *frame,
+                    rotation_xyz_rad: f.pose.rotation.as_array(),
+                    translation_m: f.pose.translation.into(),
+                    jaw: f.jaw.map(|j| JsonJaw {
+                        rotation_xyz_rad: j.rotation.as_array(),
+                        translation_m: j.translation.into(),
+                    }),
+                    weights: f.weights.clone(),
+                    occluded: f.occluded,
+                    fast_turn: f.fast_turn,
+                    relit: f.relit,
+                })
+                .collect(),
+        };
+        serde_json::to_string_pretty(&file).expect("a track serialises")
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), ReportError> {
+        write_text(path, &self.json_text())
+    }
+}
+
+// docs/shoot.md's `matchmove.json`; other keys are ignored. Field order is the file's key order.
 #[derive(Deserialize, Serialize)]
 struct JsonFile {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    fps: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    reference_camera: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rig: Option<String>,
     frames: Vec<JsonFrame>,
 }
 
@@ -216,6 +308,8 @@ struct JsonFrame {
     occluded: Option<bool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     fast_turn: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    relit: Option<bool>,
 }
 
 #[derive(Deserialize, Serialize)]
@@ -226,6 +320,11 @@ struct JsonJaw {
 
 /// Parses a `matchmove.json` (docs/shoot.md): radians and metres.
 pub fn parse_json(text: &str, path: &Path) -> Result<Track, ReportError> {
+    Ok(parse_matchmove(text, path)?.track)
+}
+
+/// As `parse_json`, keeping the file's frame rate, reference camera and rig.
+pub fn parse_matchmove(text: &str, path: &Path) -> Result<Matchmove, ReportError> {
     let file: JsonFile = serde_json::from_str(text).map_err(|e| ReportError::Line {
         path: path.to_path_buf(),
         line: e.line(),
@@ -260,6 +359,7 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Track, ReportError> {
             weights: f.weights,
             occluded: f.occluded,
             fast_turn: f.fast_turn,
+            relit: f.relit,
         };
         if frames.insert(f.frame, entry).is_some() {
             return Err(bad(format!("frames[{i}]: frame {} appears twice", f.frame)));
@@ -268,9 +368,14 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Track, ReportError> {
     if frames.is_empty() {
         return Err(bad("no frames".into()));
     }
-    Ok(Track {
-        source: path.to_path_buf(),
-        frames,
+    Ok(Matchmove {
+        fps: file.fps,
+        reference_camera: file.reference_camera,
+        rig: file.rig,
+        track: Track {
+            source: path.to_path_buf(),
+            frames,
+        },
     })
 }
 
@@ -281,30 +386,17 @@ pub fn read_json(path: &Path) -> Result<Track, ReportError> {
 /// A track as `matchmove.json`'s `frames` (docs/shoot.md), the fields it has; numbers in
 /// shortest round-trip form, so `parse_json` gives back the same poses bit for bit.
 pub fn json_text(track: &Track) -> String {
-    let file = JsonFile {
-        frames: (track.frames.iter())
-            .map(|(frame, f)| JsonFrame {
-                frame: *frame,
-                rotation_xyz_rad: f.pose.rotation.as_array(),
-                translation_m: f.pose.translation.into(),
-                jaw: f.jaw.map(|j| JsonJaw {
-                    rotation_xyz_rad: j.rotation.as_array(),
-                    translation_m: j.translation.into(),
-                }),
-                weights: f.weights.clone(),
-                occluded: f.occluded,
-                fast_turn: f.fast_turn,
-            })
-            .collect(),
+    let file = Matchmove {
+        fps: None,
+        reference_camera: None,
+        rig: None,
+        track: track.clone(),
     };
-    serde_json::to_string_pretty(&file).expect("a track serialises") + "\n"
+    file.json_text() + "\n"
 }
 
 pub fn write_json(path: &Path, track: &Track) -> Result<(), ReportError> {
-    std::fs::write(path, json_text(track)).map_err(|e| ReportError::Write {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
+    write_text(path, &json_text(track))
 }
 
 #[cfg(test)]
@@ -416,6 +508,47 @@ mod tests {
         assert!(t.has_occlusion());
         let back = parse_json(&json_text(&t), Path::new("back.json")).unwrap();
         assert_eq!(back.frames, t.frames);
+    }
+
+    #[test]
+    fn fixed_decimal_chan_and_full_matchmove_round_trip() {
+        let pose = |f: f64| Pose {
+            rotation: EulerXyz::new(3.0, 0.1 * f / 30.0, -0.05),
+            translation: Vector3::new(0.01, -0.02, 0.9),
+        };
+        let track = Track {
+            source: p(),
+            frames: (1..=30)
+                .map(|f| (f, TrackFrame::pose_only(pose(f as f64))))
+                .collect(),
+        };
+        let text = chan_text_with(&track, ChanNumbers::Decimals(9));
+        assert!(text.starts_with("1 0.010000000 -0.020000000 0.900000000 171.887338539 "));
+        let back = parse_chan(&text, &p()).unwrap();
+        for (a, b) in track.frames.values().zip(back.frames.values()) {
+            assert!((a.pose.translation - b.pose.translation).norm() < 1e-8);
+            assert!((a.pose.matrix() - b.pose.matrix()).norm() < 1e-8);
+        }
+        let mut full = track.clone();
+        for f in full.frames.values_mut() {
+            f.jaw = Some(JawPose::default());
+            f.weights = Some(vec![("smile_L".into(), 0.25)]);
+            (f.occluded, f.fast_turn, f.relit) = (Some(true), Some(false), Some(true));
+        }
+        let m = Matchmove {
+            fps: Some(24.0),
+            reference_camera: Some("cam0".into()),
+            rig: Some("demo".into()),
+            track: full,
+        };
+        let text = m.json_text();
+        let keys = ["\"fps\"", "\"reference_camera\"", "\"rig\"", "\"frames\""];
+        let at: Vec<usize> = keys.iter().map(|k| text.find(k).unwrap()).collect();
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{text}");
+        let back = parse_matchmove(&text, p().as_path()).unwrap();
+        assert_eq!(back.fps, m.fps);
+        assert_eq!(back.rig, m.rig);
+        assert_eq!(back.track.frames, m.track.frames);
     }
 
     #[test]
