@@ -10,12 +10,13 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Parser;
-use facesolve::calib::{PinholeCamera, RigidTransform};
+use facesolve::calib::PinholeCamera;
 use facesolve::mesh::{TriangleMesh, VertexTangents};
 use facesolve::render::{
     Albedo, Background, MeshTopology, ParameterSet, RenderOptions, Renderer, Scene, ShLighting,
-    TangentImages, Texture, obj::read_obj,
+    TangentImages, Texture,
 };
+use facesolve::rig::obj::read_mesh;
 use facesolve::rig::{DemoOptions, Rig};
 use nalgebra::{Rotation3, Vector3};
 
@@ -162,7 +163,7 @@ fn parameters(mesh: &TriangleMesh, n: usize) -> VertexTangents {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let (raw, vertex_albedo) = match (&args.obj, args.demo_subdivide) {
-        (Some(obj), None) => (read_obj(obj, 0.01)?, None),
+        (Some(obj), None) => (read_mesh(obj, 0.01)?, None),
         (None, Some(n)) => {
             let rig = Rig::demo(&DemoOptions {
                 subdivisions: n,
@@ -205,15 +206,7 @@ fn main() -> anyhow::Result<()> {
         }
         eprintln!("note: flipped the OBJ's winding to counter-clockwise");
     }
-    let camera = PinholeCamera {
-        fx: 1000.0,
-        fy: 1000.0,
-        cx: 359.5,
-        cy: 269.5,
-        width: 720,
-        height: 540,
-        rt_cam_ref: RigidTransform::identity(),
-    };
+    let camera = PinholeCamera::preview();
     let (tw, th) = (256u32, 256u32);
     let texels = (0..th)
         .flat_map(|y| {

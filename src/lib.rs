@@ -6,8 +6,10 @@ pub use facesolve_cameras as cameras;
 
 pub mod bench;
 pub mod energies;
+pub mod logging;
 pub mod mesh;
 pub mod networks;
+pub mod preview;
 pub mod progress;
 pub mod render;
 pub mod report;

@@ -20,7 +20,7 @@ use facesolve::networks::{ModelStore, Network};
 use facesolve::render::{Background, MeshTopology, Renderer, Scene};
 use facesolve::rig::{DemoOptions, EulerXyz, Pose, Rig, RigParams};
 use facesolve::solver::{CostFunction, Loss, Problem, SolverOptions};
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::Vector3;
 
 struct Setup {
     rig: Arc<Rig>,
@@ -34,23 +34,7 @@ struct Setup {
 
 /// A camera at `centre` (reference frame, metres) looking at `target`, image y down.
 fn look_at(centre: Vector3<f64>, target: Vector3<f64>) -> PinholeCamera {
-    let z = (target - centre).normalize();
-    let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
-    let y = z.cross(&x);
-    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-    let rotation = Rotation3::from_matrix_unchecked(r);
-    PinholeCamera {
-        fx: 900.0,
-        fy: 900.0,
-        cx: 319.5,
-        cy: 239.5,
-        width: 640,
-        height: 480,
-        rt_cam_ref: RigidTransform {
-            rotation,
-            translation: -(rotation * centre),
-        },
-    }
+    PinholeCamera::centred(640, 480, 900.0, RigidTransform::look_at(&centre, &target))
 }
 
 fn setup() -> Setup {

@@ -119,6 +119,26 @@ pub struct PinholeCamera {
 }
 
 impl PinholeCamera {
+    /// Square pixels of focal length `focal` px, the principal point at the image centre
+    /// (`(w - 1) / 2`, pixel centres at integers), placed by `rt_cam_ref`.
+    pub fn centred(width: u32, height: u32, focal: f64, rt_cam_ref: RigidTransform) -> Self {
+        Self {
+            fx: focal,
+            fy: focal,
+            cx: 0.5 * (width as f64 - 1.0),
+            cy: 0.5 * (height as f64 - 1.0),
+            width,
+            height,
+            rt_cam_ref,
+        }
+    }
+
+    /// The camera `facesolve render` and the renderer benchmark use when none is given:
+    /// 720x540, f = 1000 px, centred, at the reference frame's origin looking along +z.
+    pub fn preview() -> Self {
+        Self::centred(720, 540, 1000.0, RigidTransform::identity())
+    }
+
     pub fn project(&self, p_cam: &Vector3<f64>) -> Vector2<f64> {
         Vector2::new(
             self.fx * p_cam.x / p_cam.z + self.cx,

@@ -70,6 +70,26 @@ impl RigidTransform {
         rt
     }
 
+    /// The `rt_cam_ref` of a camera at `centre` (reference frame) whose optical axis points at
+    /// `target`, image rows level: camera x is `+y_ref × z`, camera y is `z × x`, so with the
+    /// reference frame's +y pointing down the image's down is as close to it as the axis allows.
+    /// Undefined when the axis is parallel to y.
+    pub fn look_at(centre: &Vector3<f64>, target: &Vector3<f64>) -> Self {
+        let z = (target - centre).normalize();
+        let x = Vector3::y().cross(&z).normalize();
+        let y = z.cross(&x);
+        // Rows x, y, z: the reference-to-camera rotation.
+        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+            x.transpose(),
+            y.transpose(),
+            z.transpose(),
+        ]));
+        Self {
+            rotation,
+            translation: -(rotation * centre),
+        }
+    }
+
     pub fn apply(&self, x: &Vector3<f64>) -> Vector3<f64> {
         self.rotation * x + self.translation
     }

@@ -2,7 +2,7 @@
 //! intrinsics for the image size and seeded per-camera differences.
 
 use facesolve_calib::{CameraModel, LensModel, RigidTransform, SplineConfig};
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::Vector3;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -23,19 +23,6 @@ pub struct Staging {
     /// Staging frame to reference camera frame.
     pub ref_from_staging: RigidTransform,
     pub cameras: Vec<StagedCamera>,
-}
-
-fn look_at(centre: Vector3<f64>, target: Vector3<f64>) -> RigidTransform {
-    let z = (target - centre).normalize();
-    let down = Vector3::new(0.0, 1.0, 0.0);
-    let x = down.cross(&z).normalize();
-    let y = z.cross(&x);
-    let r_staging_cam = Matrix3::from_columns(&[x, y, z]);
-    let r = Rotation3::from_matrix_unchecked(r_staging_cam.transpose());
-    RigidTransform {
-        rotation: r,
-        translation: -(r * centre),
-    }
 }
 
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -154,7 +141,7 @@ pub fn stage(preset: Preset, size: (u32, u32), seed: u64) -> Result<Staging, Syn
                 uniform(&mut rng, -0.02, 0.02),
                 0.0,
             );
-        let cam_from_staging = look_at(centre, aim);
+        let cam_from_staging = RigidTransform::look_at(&centre, &aim);
         if i == 0 {
             ref_from_staging = cam_from_staging;
         }

@@ -9,8 +9,8 @@ use facesolve::networks::crop::{CropOptions, FaceCrop, FloatImage};
 use facesolve::networks::detector::FaceDetector;
 use facesolve::networks::landmarks::{FaceMeshLandmarks, landmarks_in_plate};
 use facesolve::networks::{ModelStore, Network};
-use facesolve::rig::demo::CANONICAL_VERTICES;
 use facesolve::rig::Rig;
+use facesolve::rig::demo::CANONICAL_VERTICES;
 use facesolve_cameras::{PlatePattern, Shoot};
 
 use crate::SynthError;

@@ -3,6 +3,10 @@
 //! motion blur, noise and the cameras' photometric differences, and the ground truth the
 //! solver is scored against. Formats: docs/shoot.md; conventions: docs/conventions.md,
 //! "Synthetic shoots"; the crate layout: docs/architecture.md.
+//!
+//! Not for: the solver or its tests' fixtures at run time (the solver reads a written shoot
+//! through `facesolve-cameras` and `facesolve::report::track`, never this crate), or real
+//! footage. The file formats it writes are `facesolve`'s (`report::track`, `ShootManifest`).
 
 // Colour channels are fixed 3-loops indexing several arrays in lockstep.
 #![allow(clippy::needless_range_loop)]
@@ -30,9 +34,9 @@ use rayon::prelude::*;
 
 use actor::Hand;
 use albedo::ActorAlbedo;
+use facesolve::report::track::{Matchmove, Track};
 use performance::Performance;
 use plates::{Photometry, PlateCamera};
-use facesolve::report::track::{Matchmove, Track};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {

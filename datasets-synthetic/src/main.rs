@@ -7,7 +7,6 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Parser;
 use facesolve_synthetic::{Generator, Preset, SynthOptions};
-use tracing_subscriber::EnvFilter;
 
 /// Generate a synthetic witness-camera shoot with ground-truth matchmoves (docs/shoot.md).
 #[derive(Parser)]
@@ -48,7 +47,7 @@ struct Args {
     /// Output directory (created).
     #[arg(long)]
     out: PathBuf,
-    /// More log output.
+    /// More log output (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
 }
@@ -115,22 +114,5 @@ fn run(a: Args) -> anyhow::Result<()> {
 
 fn main() -> std::process::ExitCode {
     let a = Args::parse();
-    let level = match a.verbose {
-        0 => "warn,facesolve_synthetic=info",
-        1 => "info",
-        _ => "debug",
-    };
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level)),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match run(a) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    facesolve::logging::run_main(a.verbose, "facesolve_synthetic", || run(a))
 }

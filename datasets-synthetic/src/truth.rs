@@ -21,7 +21,13 @@ pub fn truth_frame(p: &RigParams, names: &[String], flags: (bool, bool, bool)) -
     TrackFrame {
         pose: p.pose,
         jaw: Some(p.jaw),
-        weights: Some(names.iter().cloned().zip(p.weights.0.iter().copied()).collect()),
+        weights: Some(
+            names
+                .iter()
+                .cloned()
+                .zip(p.weights.0.iter().copied())
+                .collect(),
+        ),
         occluded: Some(flags.0),
         fast_turn: Some(flags.1),
         relit: Some(flags.2),
@@ -139,6 +145,9 @@ mod tests {
         let names = ["a".to_string(), "b".to_string()];
         let f = truth_frame(&p, &names, (true, false, true));
         assert_eq!(truth_params(&f), p);
-        assert_eq!((f.occluded, f.fast_turn, f.relit), (Some(true), Some(false), Some(true)));
+        assert_eq!(
+            (f.occluded, f.fast_turn, f.relit),
+            (Some(true), Some(false), Some(true))
+        );
     }
 }

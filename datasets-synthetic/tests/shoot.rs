@@ -6,9 +6,9 @@
 use std::path::Path;
 use std::process::Command;
 
+use facesolve::report::track::read_chan;
 use facesolve_calib::CameraModel;
 use facesolve_cameras::Shoot;
-use facesolve::report::track::read_chan;
 use facesolve_synthetic::truth::{read_truth, truth_params};
 use facesolve_synthetic::{Generator, Preset, SynthOptions};
 
@@ -143,7 +143,14 @@ fn manifest_and_ground_truth_read_back() {
     assert!(frames.values().any(|f| f.occluded == Some(true)));
     assert!(frames.values().any(|f| f.occluded == Some(false)));
     assert_eq!(
-        frames.values().next().unwrap().weights.as_ref().unwrap().len(),
+        frames
+            .values()
+            .next()
+            .unwrap()
+            .weights
+            .as_ref()
+            .unwrap()
+            .len(),
         g.plate_rig.blendshape_names().len()
     );
     let chan = read_chan(&dir.path().join("matchmove.chan")).unwrap();

@@ -1,22 +1,17 @@
 //! `facesolve render`: renders a rig through a camera's undistorted pinhole to PNG (sRGB) or
 //! EXR (linear), and `--check-gradients` compares the renderer's tangent images with central
-//! differences of the antialiased render, per parameter type.
+//! differences of the antialiased render, per parameter type. The work is `facesolve::preview`;
+//! this file parses the arguments and prints.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail, ensure};
+use anyhow::{Context, ensure};
 use clap::Args;
-use facesolve::calib::{PinholeCamera, RigidTransform, io::read_camera_file};
-use facesolve::cameras::plate::linear_to_srgb;
+use facesolve::calib::{PinholeCamera, io::read_camera_file};
 use facesolve::cameras::undistort::{FovPolicy, undistorted_pinhole};
-use facesolve::mesh::TriangleMesh;
-use facesolve::render::{
-    Albedo, AlbedoParam, AlbedoSelection, Background, MeshTopology, ParameterSet, Render,
-    RenderOptions, Renderer, RgbImage, Scene, ShLighting, obj::read_obj,
-};
-use facesolve::rig::{
-    DemoOptions, EulerXyz, ParamId, ParamSelection, Pose, Rig, RigData, RigParams,
-};
+use facesolve::preview::{self, GradientCheck, RigLoadOptions};
+use facesolve::render::{MeshTopology, RenderOptions, Renderer};
+use facesolve::rig::{EulerXyz, Pose, Rig, RigParams};
 use nalgebra::Vector3;
 
 #[derive(Args)]
@@ -63,33 +58,6 @@ pub struct RenderArgs {
     worst_pixels: usize,
 }
 
-fn load_rig(args: &RenderArgs) -> anyhow::Result<Rig> {
-    let is_obj = Path::new(&args.rig)
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
-    if args.rig == "demo" {
-        return Ok(Rig::demo(&DemoOptions {
-            subdivisions: args.subdivide,
-            ..Default::default()
-        })?);
-    }
-    ensure!(
-        args.subdivide == 0,
-        "--subdivide applies to the demo rig only"
-    );
-    if is_obj {
-        let mesh = read_obj(Path::new(&args.rig), args.obj_scale)?;
-        return Ok(Rig::new(RigData {
-            name: args.rig.clone(),
-            neutral: mesh.positions,
-            triangles: mesh.triangles,
-            uvs: mesh.uvs,
-            ..Default::default()
-        })?);
-    }
-    Ok(Rig::load(&args.rig)?)
-}
-
 fn load_camera(path: Option<&Path>) -> anyhow::Result<PinholeCamera> {
     match path {
         Some(p) => {
@@ -97,36 +65,7 @@ fn load_camera(path: Option<&Path>) -> anyhow::Result<PinholeCamera> {
             undistorted_pinhole(&model, FovPolicy::KeepFocal, None)
                 .with_context(|| format!("{}: undistorted pinhole", p.display()))
         }
-        None => Ok(PinholeCamera {
-            fx: 1000.0,
-            fy: 1000.0,
-            cx: 359.5,
-            cy: 269.5,
-            width: 720,
-            height: 540,
-            rt_cam_ref: RigidTransform::identity(),
-        }),
-    }
-}
-
-/// The rig facing the camera, centred on its optical axis, at the distance where the rig's
-/// larger extent covers ~60% of the image's smaller side; expressed in the reference frame.
-fn framing_pose(rig: &Rig, camera: &PinholeCamera) -> Pose {
-    let (lo, hi) = rig.bounds();
-    let centre = (lo + hi) / 2.0;
-    let extent = (hi.x - lo.x).max(hi.y - lo.y);
-    let f = camera.fx.min(camera.fy);
-    let side = camera.width.min(camera.height) as f64;
-    let distance = f * extent / (0.6 * side) + (hi.z - lo.z) / 2.0;
-    let facing = Pose::facing_camera(distance);
-    let r_f = facing.matrix();
-    // Through the principal point: the rig centre on the optical axis.
-    let t_f = Vector3::new(0.0, 0.0, distance) - r_f * centre;
-    // Camera frame to reference frame: x_ref = R_c^T (x_cam - t_c).
-    let rc = camera.rt_cam_ref.matrix().transpose();
-    Pose {
-        rotation: EulerXyz::from_matrix(&(rc * r_f)),
-        translation: rc * (t_f - camera.rt_cam_ref.translation),
+        None => Ok(PinholeCamera::preview()),
     }
 }
 
@@ -145,302 +84,21 @@ fn parse_settings(rig: &Rig, base: &RigParams, weights: &[String]) -> anyhow::Re
     Ok(rig.apply_settings(base, &settings)?)
 }
 
-struct Shading {
-    albedo: Albedo,
-    lighting: ShLighting,
-    background: Background,
-}
-
-fn shading(rig: &Rig, camera: &PinholeCamera, background: &[f64]) -> anyhow::Result<Shading> {
-    ensure!(
-        background.len() == 3,
-        "--background needs 3 values (linear RGB), got {}",
-        background.len()
-    );
-    let albedo = match rig.vertex_albedo() {
-        Some(a) => Albedo::PerVertex(
-            a.iter()
-                .map(|c| [c.x as f64, c.y as f64, c.z as f64])
-                .collect(),
-        ),
-        None => Albedo::PerVertex(vec![[0.7, 0.6, 0.55]; rig.num_vertices()]),
-    };
-    // A key light above and beside the camera, expressed in the reference frame.
-    let towards_light = camera.rt_cam_ref.matrix().transpose() * Vector3::new(0.3, -0.5, -1.0);
-    let lighting = ShLighting::ambient_and_linear([0.45; 3], [0.55; 3], towards_light);
-    Ok(Shading {
-        albedo,
-        lighting,
-        background: Background::Colour([background[0], background[1], background[2]]),
-    })
-}
-
-fn scene<'a>(mesh: &'a TriangleMesh, topology: &'a MeshTopology, s: &'a Shading) -> Scene<'a> {
-    Scene {
-        mesh,
-        topology,
-        albedo: &s.albedo,
-        lighting: &s.lighting,
-        background: &s.background,
-    }
-}
-
-/// Marks pixels whose 4-neighbours see a different triangle: the visible triangle edges.
-fn draw_wireframe(render: &facesolve::render::Render, image: &mut RgbImage) {
-    let (w, h) = (image.width, image.height);
-    let mut marks = Vec::new();
-    for y in 0..h {
-        for x in 0..w {
-            let t = render.triangle_at(x, y);
-            let right = (x + 1 < w).then(|| render.triangle_at(x + 1, y));
-            let down = (y + 1 < h).then(|| render.triangle_at(x, y + 1));
-            if t.is_some() && [right, down].into_iter().flatten().any(|n| n != t) {
-                marks.push((y * w + x) as usize);
-            }
-        }
-    }
-    for i in marks {
-        image.pixels[i] = [0.9, 0.9, 0.3];
-    }
-}
-
-fn write_image(path: &Path, image: &RgbImage) -> anyhow::Result<()> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("png") => {
-            let bytes: Vec<u8> = image
-                .pixels
-                .iter()
-                .flat_map(|p| {
-                    p.map(|v| (linear_to_srgb(v.clamp(0.0, 1.0) as f32) * 255.0).round() as u8)
-                })
-                .collect();
-            image::save_buffer(
-                path,
-                &bytes,
-                image.width,
-                image.height,
-                image::ExtendedColorType::Rgb8,
-            )
-            .with_context(|| format!("{}: writing PNG", path.display()))?;
-        }
-        Some("exr") => {
-            let w = image.width as usize;
-            exr::prelude::write_rgb_file(path, w, image.height as usize, |x, y| {
-                let p = image.pixels[y * w + x];
-                (p[0] as f32, p[1] as f32, p[2] as f32)
-            })
-            .with_context(|| format!("{}: writing EXR", path.display()))?;
-        }
-        _ => bail!("{}: the output must end in .png or .exr", path.display()),
-    }
-    Ok(())
-}
-
-fn relative_l2(tangent: &[[f64; 3]], fd: &[[f64; 3]]) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    for (a, b) in tangent.iter().flatten().zip(fd.iter().flatten()) {
-        num += (a - b).powi(2);
-        den += b.powi(2);
-    }
-    if den == 0.0 {
-        // Neither moves the image: agreement iff the tangent is zero too.
-        num.sqrt()
-    } else {
-        (num / den).sqrt()
-    }
-}
-
-fn difference(plus: &RgbImage, minus: &RgbImage, h: f64) -> Vec<[f64; 3]> {
-    plus.pixels
-        .iter()
-        .zip(&minus.pixels)
-        .map(|(a, b)| std::array::from_fn(|c| (a[c] - b[c]) / (2.0 * h)))
-        .collect()
-}
-
-fn check_gradients(
-    rig: &Rig,
-    renderer: &Renderer,
-    params: &RigParams,
-    shade: &Shading,
-    h: f64,
-    worst_pixels: usize,
-) -> anyhow::Result<()> {
-    let selection = ParamSelection::all(rig.blendshapes().len());
-    let (mesh, tangents) = rig.evaluate_with_tangents(params, &selection)?;
-    let topology = MeshTopology::new(&mesh.triangles);
-    let base = renderer.render(&scene(&mesh, &topology, shade))?;
-    // Albedo entries that show: the corners of the triangle at the principal point.
-    let (cx, cy) = (
-        renderer.camera.cx.round() as u32,
-        renderer.camera.cy.round() as u32,
-    );
-    let centre_tri = base
-        .triangle_at(cx, cy)
-        .context("the rig does not cover the image centre; give a --pose that does")?;
-    let albedo_sel = AlbedoSelection::Some(
-        mesh.triangles[centre_tri as usize]
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| AlbedoParam {
-                index: v as usize,
-                channel: i,
-            })
-            .collect(),
-    );
-    let pset = ParameterSet {
-        vertex: Some(&tangents),
-        lighting: true,
-        albedo: Some(&albedo_sel),
-    };
-    let images = renderer.tangents(&scene(&mesh, &topology, shade), &base, &pset)?;
-    let nrig = selection.len();
-    let mut worst_by_type: Vec<(String, usize, f64)> = Vec::new();
-    let mut record =
-        |kind: &str, err: f64| match worst_by_type.iter_mut().find(|(k, _, _)| k == kind) {
-            Some(e) => {
-                e.1 += 1;
-                e.2 = e.2.max(err);
-            }
-            None => worst_by_type.push((kind.to_string(), 1, err)),
-        };
-    let mut worst: Vec<WorstPixel> = Vec::new();
-    let pb = facesolve::progress::bar(images.images.len() as u64, "checking");
-    for (k, id) in selection.0.iter().enumerate() {
-        let kind = match id {
-            ParamId::Rotation(_) => "rigid rotation",
-            ParamId::Translation(_) => "rigid translation",
-            ParamId::JawRotation(_) | ParamId::JawTranslation(_) => "jaw",
-            ParamId::Blendshape(_) => "blendshape",
-        };
-        let render_at = |delta: f64| -> anyhow::Result<Render> {
-            let mut p = params.clone();
-            p.set(*id, p.get(*id) + delta);
-            let m = rig.evaluate(&p)?;
-            Ok(renderer.render(&scene(&m, &topology, shade))?)
-        };
-        let (plus, minus) = (render_at(h)?, render_at(-h)?);
-        let fd = difference(plus.image(), minus.image(), h);
-        let tangent = images.images[k].to_dense();
-        record(kind, relative_l2(&tangent, &fd));
-        if worst_pixels > 0 {
-            let name = id.name(rig.blendshape_names());
-            let renders = [&base, &plus, &minus];
-            worst.extend(worst_of(&tangent, &fd, worst_pixels, &name, &renders));
-            worst.sort_by(|a, b| b.share.total_cmp(&a.share));
-            worst.truncate(worst_pixels);
-        }
-        pb.inc(1);
-    }
-    for j in 0..facesolve::render::SH_COUNT {
-        for c in 0..3 {
-            let render_at = |delta: f64| -> anyhow::Result<RgbImage> {
-                let mut s = Shading {
-                    albedo: shade.albedo.clone(),
-                    lighting: shade.lighting,
-                    background: shade.background.clone(),
-                };
-                s.lighting.coefficients[j][c] += delta;
-                Ok(renderer.render(&scene(&mesh, &topology, &s))?.into_image())
-            };
-            let fd = difference(&render_at(h)?, &render_at(-h)?, h);
-            record(
-                "lighting",
-                relative_l2(&images.images[nrig + 3 * j + c].to_dense(), &fd),
-            );
-            pb.inc(1);
-        }
-    }
-    let AlbedoSelection::Some(sel) = &albedo_sel else {
-        unreachable!("built as Some above")
-    };
-    for (q, a) in sel.iter().enumerate() {
-        let render_at = |delta: f64| -> anyhow::Result<RgbImage> {
-            let mut albedo = shade.albedo.clone();
-            if let Albedo::PerVertex(v) = &mut albedo {
-                v[a.index][a.channel] += delta;
-            }
-            let s = Shading {
-                albedo,
-                lighting: shade.lighting,
-                background: shade.background.clone(),
-            };
-            Ok(renderer.render(&scene(&mesh, &topology, &s))?.into_image())
-        };
-        let fd = difference(&render_at(h)?, &render_at(-h)?, h);
-        record(
-            "albedo",
-            relative_l2(&images.images[nrig + 27 + q].to_dense(), &fd),
+fn print_check(check: &GradientCheck, rig: &Rig, worst_pixels: usize) {
+    for k in &check.by_kind {
+        println!(
+            "{:<18} {:>3} parameters  max relative L2 error {:.3e}",
+            k.kind, k.parameters, k.max_relative
         );
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
-    let mut max: f64 = 0.0;
-    for (kind, n, err) in &worst_by_type {
-        println!("{kind:<18} {n:>3} parameters  max relative L2 error {err:.3e}");
-        max = max.max(*err);
     }
     if worst_pixels > 0 {
-        print_worst(&worst, &mesh.triangles, rig);
+        print_worst(check, rig);
     }
-    println!("max relative error: {max:.3e}");
-    Ok(())
+    println!("max relative error: {:.3e}", check.max_relative());
 }
 
-/// One pixel's share of a parameter's relative L2 error, and what the renders see there.
-struct WorstPixel {
-    share: f64,
-    param: String,
-    x: u32,
-    y: u32,
-    tangent: [f64; 3],
-    fd: [f64; 3],
-    /// Triangles at the pixel in the base, plus-step and minus-step renders.
-    triangles: [Option<u32>; 3],
-}
-
-/// The `n` pixels with the largest `|tangent - fd| / |fd|_2` of one parameter.
-fn worst_of(
-    tangent: &[[f64; 3]],
-    fd: &[[f64; 3]],
-    n: usize,
-    param: &str,
-    renders: &[&Render; 3],
-) -> Vec<WorstPixel> {
-    let norm = fd.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
-    let width = renders[0].image().width as usize;
-    let mut errs: Vec<(f64, usize)> = tangent
-        .iter()
-        .zip(fd)
-        .enumerate()
-        .map(|(i, (t, f))| {
-            let e: f64 = (0..3).map(|c| (t[c] - f[c]).powi(2)).sum();
-            (e.sqrt() / norm.max(f64::MIN_POSITIVE), i)
-        })
-        .collect();
-    errs.sort_by(|a, b| b.0.total_cmp(&a.0));
-    errs.truncate(n);
-    errs.into_iter()
-        .map(|(share, i)| {
-            let (x, y) = ((i % width) as u32, (i / width) as u32);
-            WorstPixel {
-                share,
-                param: param.to_string(),
-                x,
-                y,
-                tangent: tangent[i],
-                fd: fd[i],
-                triangles: renders.map(|r| r.triangle_at(x, y)),
-            }
-        })
-        .collect()
-}
-
-fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]], rig: &Rig) {
+fn print_worst(check: &GradientCheck, rig: &Rig) {
+    let triangles = &check.triangles;
     // How the plus and minus renders' triangles relate: the same, sharing a corner (an edge
     // band's business), or unrelated (an occlusion change no mesh edge bounds, e.g. a crossing).
     let relation = |a: Option<u32>, b: Option<u32>| match (a, b) {
@@ -467,7 +125,7 @@ fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]], rig: &Rig) {
         })
     };
     println!("worst pixels (share of the parameter's relative L2 error):");
-    for w in worst {
+    for w in &check.worst {
         let [b, p, m] = w.triangles;
         println!(
             "  {:<12} ({:>3},{:>3}) share {:.2e}  tangent {:+.3e} fd {:+.3e} (red)  \
@@ -487,7 +145,11 @@ fn print_worst(worst: &[WorstPixel], triangles: &[[u32; 3]], rig: &Rig) {
 }
 
 pub fn run(args: RenderArgs) -> anyhow::Result<()> {
-    let rig = load_rig(&args)?;
+    let load = RigLoadOptions {
+        subdivisions: args.subdivide,
+        obj_scale: args.obj_scale,
+    };
+    let rig = preview::load_rig(&args.rig, &load)?;
     let camera = load_camera(args.camera.as_deref())?;
     let mut params = rig.neutral_params();
     params.pose = match &args.pose {
@@ -502,20 +164,31 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
                 translation: Vector3::new(p[3], p[4], p[5]),
             }
         }
-        None => framing_pose(&rig, &camera),
+        None => preview::framing_pose(&rig, &camera),
     };
     let params = parse_settings(&rig, &params, &args.weights)?;
-    let shade = shading(&rig, &camera, &args.background)?;
+    let background: [f64; 3] = args.background.as_slice().try_into().map_err(|_| {
+        anyhow::anyhow!(
+            "--background needs 3 values (linear RGB), got {}",
+            args.background.len()
+        )
+    })?;
+    let shade = preview::appearance(&rig, &camera, background);
     let renderer = Renderer::new(camera, RenderOptions::default());
     if args.check_gradients {
-        return check_gradients(
+        let pb = facesolve::progress::bar(preview::gradient_check_len(&rig) as u64, "checking");
+        let check = preview::check_gradients(
             &rig,
             &renderer,
             &params,
             &shade,
             args.step,
             args.worst_pixels,
-        );
+            &|| pb.inc(1),
+        )?;
+        pb.finish_and_clear();
+        print_check(&check, &rig, args.worst_pixels);
+        return Ok(());
     }
     let out = args
         .out
@@ -523,12 +196,12 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         .context("--out OUT.png|OUT.exr is required (or --check-gradients)")?;
     let mesh = rig.evaluate(&params)?;
     let topology = MeshTopology::new(&mesh.triangles);
-    let render = renderer.render(&scene(&mesh, &topology, &shade))?;
+    let render = preview::render(&renderer, &mesh, &topology, &shade)?;
     let mut image = render.image().clone();
     if args.wireframe {
-        draw_wireframe(&render, &mut image);
+        preview::draw_wireframe(&render, &mut image);
     }
-    write_image(out, &image)?;
+    preview::write_image(out, &image)?;
     tracing::info!(
         "{}: {} triangles of '{}' through {}x{} px",
         out.display(),

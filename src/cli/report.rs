@@ -32,8 +32,8 @@ pub struct ReportArgs {
     #[arg(long)]
     out: PathBuf,
     /// How the solved track is lined up with the reference first.
-    #[arg(long, value_enum, default_value_t = Alignment::None)]
-    align: Alignment,
+    #[arg(long, value_enum, default_value_t = AlignArg::None)]
+    align: AlignArg,
     /// Face-point error over this rig's neutral vertices ('demo', a rig directory, a .glb)
     /// [default with --shoot: the manifest's rig].
     #[arg(long)]
@@ -44,11 +44,61 @@ pub struct ReportArgs {
     points: Vec<Vector3<f64>>,
     /// Rotation order of the .chan inputs (Nuke's knob; first letter applied first). facesolve
     /// and facesolve synth write xyz; Nuke's cameras and axes default to zxy.
-    #[arg(long, value_enum, default_value_t = RotationOrder::Xyz)]
-    chan_rotation_order: RotationOrder,
+    #[arg(long, value_enum, default_value_t = OrderArg::Xyz)]
+    chan_rotation_order: OrderArg,
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+}
+
+/// `--align`: the command line's names for `report::Alignment`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum AlignArg {
+    /// Compare the poses as they are: both must share the reference camera frame and the head
+    /// origin.
+    None,
+    /// Premultiply every solved pose by the one reference-frame transform `A = F_0 S_0^-1` that
+    /// makes the first common frame agree: removes a constant offset of the whole scene (e.g. a
+    /// different world/camera origin); errors then show drift from the first frame.
+    FirstFrame,
+    /// Postmultiply every solved pose by the one head-frame transform `B = S_0^-1 F_0`: removes
+    /// a constant offset between the two heads' origins (a rig authored with its pivot elsewhere
+    /// than the matchmove's head locator).
+    FirstFrameHead,
+}
+
+impl From<AlignArg> for Alignment {
+    fn from(a: AlignArg) -> Self {
+        match a {
+            AlignArg::None => Alignment::None,
+            AlignArg::FirstFrame => Alignment::FirstFrame,
+            AlignArg::FirstFrameHead => Alignment::FirstFrameHead,
+        }
+    }
+}
+
+/// `--chan-rotation-order`: the command line's names for `report::RotationOrder`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum OrderArg {
+    Xyz,
+    Xzy,
+    Yxz,
+    Yzx,
+    Zxy,
+    Zyx,
+}
+
+impl From<OrderArg> for RotationOrder {
+    fn from(o: OrderArg) -> Self {
+        match o {
+            OrderArg::Xyz => RotationOrder::Xyz,
+            OrderArg::Xzy => RotationOrder::Xzy,
+            OrderArg::Yxz => RotationOrder::Yxz,
+            OrderArg::Yzx => RotationOrder::Yzx,
+            OrderArg::Zxy => RotationOrder::Zxy,
+            OrderArg::Zyx => RotationOrder::Zyx,
+        }
+    }
 }
 
 fn parse_point(s: &str) -> Result<Vector3<f64>, String> {
@@ -108,7 +158,7 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             .and_then(|_| from_shoot(|d| d.solved.clone()))
             .filter(|p| *p != solved_path)
     });
-    let read = |p: &Path| Track::read_with(p, a.chan_rotation_order);
+    let read = |p: &Path| Track::read_with(p, a.chan_rotation_order.into());
     let reference = read(&reference_path)?;
     let solved = read(&solved_path)?;
     let baseline = baseline_path.as_deref().map(read).transpose()?;
@@ -131,7 +181,7 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
     };
 
     let options = CompareOptions {
-        alignment: a.align,
+        alignment: a.align.into(),
         points,
     };
     let comparison = compare(&reference, &solved, &options)?;

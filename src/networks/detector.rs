@@ -9,7 +9,7 @@
 use thiserror::Error;
 
 use super::crop::{Border, CropError, FaceCrop, FloatImage, Similarity2};
-use super::tensor::{EngineError, Tensor, TensorEngine};
+use super::tensor::{EngineError, Tensor, TensorEngine, check_interface};
 
 /// Detector input side in pixels.
 pub const INPUT_SIZE: usize = 128;
@@ -375,34 +375,20 @@ impl<E: TensorEngine> FaceDetector<E> {
     /// Wraps an engine with BlazeFace's interface (input [1,128,128,3] in -1..1, outputs
     /// 896x16 regressors and 896 logits).
     pub fn new(engine: E) -> Result<Self, DetectorError> {
-        let bad = |detail: String| DetectorError::Model {
-            model: engine.name().to_string(),
-            detail,
-        };
-        if engine.input_shape() != [1, INPUT_SIZE, INPUT_SIZE, 3] {
-            return Err(bad(format!(
-                "input {:?} is not BlazeFace's [1,128,128,3]",
-                engine.input_shape()
-            )));
-        }
-        let sizes: Vec<usize> = engine
-            .output_shapes()
-            .iter()
-            .map(|s| s.iter().product())
-            .collect();
-        let reg = sizes.iter().position(|&n| n == NUM_ANCHORS * NUM_COORDS);
-        let log = sizes.iter().position(|&n| n == NUM_ANCHORS);
-        match (reg, log) {
-            (Some(regressors_ix), Some(logits_ix)) => Ok(FaceDetector {
-                engine,
-                decoder: BlazeFaceDecoder::default(),
-                regressors_ix,
-                logits_ix,
-            }),
-            _ => Err(bad(format!(
-                "outputs of sizes {sizes:?} are not BlazeFace's (14336, 896)"
-            ))),
-        }
+        let input = [1, INPUT_SIZE, INPUT_SIZE, 3];
+        let outputs = [NUM_ANCHORS * NUM_COORDS, NUM_ANCHORS];
+        let ix = check_interface(&engine, "BlazeFace", &input, &outputs).map_err(|detail| {
+            DetectorError::Model {
+                model: engine.name().to_string(),
+                detail,
+            }
+        })?;
+        Ok(FaceDetector {
+            engine,
+            decoder: BlazeFaceDecoder::default(),
+            regressors_ix: ix[0],
+            logits_ix: ix[1],
+        })
     }
 
     /// The raw per-anchor outputs for an input tensor [1,128,128,3] in -1..1: regressors (box

@@ -2,13 +2,16 @@
 //! chain from a plate to plate-pixel landmarks and their derivatives along plate tangent images:
 //! `d landmark = J_uncrop · dN/dcrop · S · T` with the crop held fixed (dD/dF = 0).
 //! Frames: docs/conventions.md, section "Crops and landmarks".
+//!
+//! Over 700 lines because its unit tests live here (they use the private helpers); the code
+//! is one stage and under 700 lines on its own.
 
 use std::path::PathBuf;
 
 use thiserror::Error;
 
 use super::crop::{Border, CropError, FaceCrop, FloatImage};
-use super::tensor::{EngineError, Tensor, TensorEngine};
+use super::tensor::{EngineError, Tensor, TensorEngine, check_interface};
 
 #[derive(Debug, Error)]
 pub enum LandmarkError {
@@ -298,34 +301,14 @@ pub struct FaceMeshLandmarks<E: TensorEngine> {
 
 impl<E: TensorEngine> FaceMeshLandmarks<E> {
     pub fn new(engine: E) -> Result<Self, LandmarkError> {
-        let name = engine.name().to_string();
-        if engine.input_shape() != [1, FACEMESH_SIZE, FACEMESH_SIZE, 3] {
-            return Err(model_err(
-                &name,
-                format!(
-                    "input {:?} is not FaceMesh's [1,192,192,3]",
-                    engine.input_shape()
-                ),
-            ));
-        }
-        let sizes: Vec<usize> = engine
-            .output_shapes()
-            .iter()
-            .map(|s| s.iter().product())
-            .collect();
-        let lm = sizes.iter().position(|&n| n == 3 * FACEMESH_POINTS);
-        let pr = sizes.iter().position(|&n| n == 1);
-        match (lm, pr) {
-            (Some(landmarks_ix), Some(presence_ix)) => Ok(FaceMeshLandmarks {
-                engine,
-                landmarks_ix,
-                presence_ix,
-            }),
-            _ => Err(model_err(
-                &name,
-                format!("outputs of sizes {sizes:?} are not FaceMesh's (1404, 1)"),
-            )),
-        }
+        let input = [1, FACEMESH_SIZE, FACEMESH_SIZE, 3];
+        let ix = check_interface(&engine, "FaceMesh", &input, &[3 * FACEMESH_POINTS, 1])
+            .map_err(|detail| model_err(engine.name(), detail))?;
+        Ok(FaceMeshLandmarks {
+            engine,
+            landmarks_ix: ix[0],
+            presence_ix: ix[1],
+        })
     }
 
     pub fn input_tensor(&self, crop: &FloatImage) -> Tensor {

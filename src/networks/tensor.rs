@@ -60,6 +60,38 @@ pub trait TensorEngine {
     fn jvp(&self, x: &Tensor, tangents: &Tensor) -> Result<TensorJvp, EngineError>;
 }
 
+/// Checks that `engine` has the interface a wrapper for `model` expects: batch-1 input shape
+/// `input`, and among its outputs one of each element count in `output_sizes`. Returns those
+/// outputs' indices in `output_sizes`' order, or a detail for the wrapper's model error.
+pub fn check_interface(
+    engine: &impl TensorEngine,
+    model: &str,
+    input: &[usize],
+    output_sizes: &[usize],
+) -> Result<Vec<usize>, String> {
+    let got = engine.input_shape();
+    if got != input {
+        let want: Vec<String> = input.iter().map(usize::to_string).collect();
+        return Err(format!(
+            "input {got:?} is not {model}'s [{}]",
+            want.join(",")
+        ));
+    }
+    let sizes: Vec<usize> = (engine.output_shapes().iter())
+        .map(|s| s.iter().product())
+        .collect();
+    (output_sizes.iter())
+        .map(|want| sizes.iter().position(|n| n == want))
+        .collect::<Option<Vec<usize>>>()
+        .ok_or_else(|| {
+            let want: Vec<String> = output_sizes.iter().map(usize::to_string).collect();
+            format!(
+                "outputs of sizes {sizes:?} are not {model}'s ({})",
+                want.join(", ")
+            )
+        })
+}
+
 fn engine_error(model: &str, e: impl std::fmt::Display) -> EngineError {
     EngineError {
         model: model.into(),

@@ -12,7 +12,6 @@ mod antialias;
 mod crop;
 mod forward;
 mod geometry;
-pub mod obj;
 pub mod primitives;
 mod raster;
 mod reverse;

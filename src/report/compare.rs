@@ -13,7 +13,7 @@ use super::track::Track;
 use crate::rig::{EulerXyz, Pose};
 
 /// How the solved track is lined up with the reference before measuring.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Alignment {
     /// Compare the poses as they are: both must share the reference camera frame and the head

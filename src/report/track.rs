@@ -55,7 +55,7 @@ pub struct Track {
 /// The order a `.chan`'s Euler angles apply in, first letter first (Nuke's rotation-order
 /// knob): `Xyz` is `R = Rz Ry Rx`, facesolve's own (docs/conventions.md, "Synthetic shoots");
 /// `Zxy`, Nuke's default for cameras and axes, is `R = Ry Rx Rz`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum RotationOrder {
     #[default]
     Xyz,
@@ -225,7 +225,11 @@ pub fn write_chan(path: &Path, track: &Track) -> Result<(), ReportError> {
     write_chan_with(path, track, ChanNumbers::Shortest)
 }
 
-pub fn write_chan_with(path: &Path, track: &Track, numbers: ChanNumbers) -> Result<(), ReportError> {
+pub fn write_chan_with(
+    path: &Path,
+    track: &Track,
+    numbers: ChanNumbers,
+) -> Result<(), ReportError> {
     write_text(path, &chan_text_with(track, numbers))
 }
 

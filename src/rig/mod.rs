@@ -11,7 +11,7 @@ mod evaluate;
 pub mod gltf_loader;
 pub mod intersect;
 mod mouth;
-mod obj;
+pub mod obj;
 pub mod params;
 pub mod pictures;
 pub mod regions;

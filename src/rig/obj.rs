@@ -1,4 +1,6 @@
-//! A strict Wavefront OBJ reader that keeps the file's vertex order.
+//! The Wavefront OBJ reader: rigs (neutral, blendshapes, parts), the demo rig's canonical mesh,
+//! and plain meshes for `facesolve render` and the renderer benchmark. It keeps the file's
+//! vertex order.
 //!
 //! Why not `tobj`: it renumbers vertices by first use in the face list, and a rig needs vertex i
 //! of the file to stay vertex i (FaceMesh landmark i on the canonical mesh; the same vertex across
@@ -10,6 +12,17 @@ use std::path::Path;
 use nalgebra::{Vector2, Vector3};
 
 use super::RigError;
+use crate::mesh::TriangleMesh;
+
+/// What to do with a vertex whose face corners give it different UVs (a UV seam).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UvSeams {
+    /// An error: a rig needs one UV per vertex, the same vertex across blendshape files.
+    Reject,
+    /// Split it: each further UV gets a copy of the vertex, appended after the file's vertices
+    /// (which keep their indices). For meshes that are only rendered.
+    Split,
+}
 
 /// Positions in file units, triangles (polygons fanned), and per-vertex UVs when every face
 /// corner has one and each vertex has a single UV.
@@ -20,15 +33,35 @@ pub struct ObjMesh {
     pub uvs: Option<Vec<Vector2<f64>>>,
 }
 
+/// Reads a rig's OBJ (UV seams rejected).
 pub fn read(path: &Path) -> Result<ObjMesh, RigError> {
+    read_with(path, UvSeams::Reject)
+}
+
+pub fn read_with(path: &Path, seams: UvSeams) -> Result<ObjMesh, RigError> {
     let text = std::fs::read_to_string(path).map_err(|error| RigError::Io {
         path: path.to_path_buf(),
         error,
     })?;
-    parse(&text).map_err(|m| RigError::file(path, m))
+    parse_with(&text, seams).map_err(|m| RigError::file(path, m))
+}
+
+/// A plain mesh to render: every object of the file in one mesh, UV seams split, positions
+/// scaled by `scale` (an OBJ authored in centimetres takes 0.01).
+pub fn read_mesh(path: &Path, scale: f64) -> Result<TriangleMesh, RigError> {
+    let m = read_with(path, UvSeams::Split)?;
+    Ok(TriangleMesh {
+        positions: m.positions.iter().map(|p| p * scale).collect(),
+        triangles: m.triangles,
+        uvs: m.uvs,
+    })
 }
 
 pub fn parse(text: &str) -> Result<ObjMesh, String> {
+    parse_with(text, UvSeams::Reject)
+}
+
+pub fn parse_with(text: &str, seams: UvSeams) -> Result<ObjMesh, String> {
     let mut positions = Vec::new();
     let mut texcoords: Vec<Vector2<f64>> = Vec::new();
     let mut triangles = Vec::new();
@@ -104,7 +137,13 @@ pub fn parse(text: &str) -> Result<ObjMesh, String> {
     if triangles.is_empty() {
         return Err("no faces ('f' lines)".into());
     }
-    let uvs = per_vertex_uvs(positions.len(), &texcoords, &corner_uv)?;
+    let uvs = per_vertex_uvs(
+        &mut positions,
+        &mut triangles,
+        &texcoords,
+        &corner_uv,
+        seams,
+    )?;
     Ok(ObjMesh {
         positions,
         triangles,
@@ -112,36 +151,49 @@ pub fn parse(text: &str) -> Result<ObjMesh, String> {
     })
 }
 
+/// `corners[3 i + j]` is corner j of triangle i. With `UvSeams::Split`, a corner whose vertex
+/// already has another UV is moved onto a copy of the vertex carrying that UV.
 fn per_vertex_uvs(
-    n: usize,
+    positions: &mut Vec<Vector3<f64>>,
+    triangles: &mut [[u32; 3]],
     texcoords: &[Vector2<f64>],
     corners: &[(u32, Option<usize>)],
+    seams: UvSeams,
 ) -> Result<Option<Vec<Vector2<f64>>>, String> {
     if texcoords.is_empty() || corners.iter().any(|c| c.1.is_none()) {
         return Ok(None);
     }
-    let mut uv: HashMap<u32, usize> = HashMap::new();
-    for &(v, t) in corners {
+    // Per file vertex: the texcoords it carries and the vertex each is on (itself first).
+    let mut uv: HashMap<u32, Vec<(usize, u32)>> = HashMap::new();
+    let mut uvs = vec![Vector2::default(); positions.len()];
+    for (k, &(v, t)) in corners.iter().enumerate() {
         let t = t.expect("checked above");
-        if let Some(&old) = uv.get(&v) {
-            if texcoords[old] != texcoords[t] {
+        let on = uv.entry(v).or_default();
+        let index = match on.iter().find(|(old, _)| texcoords[*old] == texcoords[t]) {
+            Some(&(_, index)) => index,
+            None if on.is_empty() => {
+                uvs[v as usize] = texcoords[t];
+                v
+            }
+            None if seams == UvSeams::Split => {
+                positions.push(positions[v as usize]);
+                uvs.push(texcoords[t]);
+                positions.len() as u32 - 1
+            }
+            None => {
                 return Err(format!(
                     "vertex {} has two different UVs ({} and {}); a rig needs one UV per vertex \
                      (split the UV seam into separate vertices)",
                     v + 1,
-                    old + 1,
+                    on[0].0 + 1,
                     t + 1
                 ));
             }
-        } else {
-            uv.insert(v, t);
-        }
+        };
+        on.push((t, index));
+        triangles[k / 3][k % 3] = index;
     }
-    Ok(Some(
-        (0..n as u32)
-            .map(|v| uv.get(&v).map(|&t| texcoords[t]).unwrap_or_default())
-            .collect(),
-    ))
+    Ok(Some(uvs))
 }
 
 #[cfg(test)]
@@ -159,6 +211,38 @@ mod tests {
         let uvs = m.uvs.unwrap();
         assert_eq!(uvs[3], Vector2::new(0.5, 0.5));
         assert_eq!(uvs[0], Vector2::new(0.0, 0.0));
+    }
+
+    #[test]
+    fn split_seams_copy_the_vertex_and_scale_reads_a_quad() {
+        let text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvt 0.5 0.5\n\
+                    f 1/1 2/2 3/3\nf 2/4 4/2 3/3\n";
+        let m = parse_with(text, UvSeams::Split).unwrap();
+        // Vertex 2 (index 1) carries two UVs: the second face gets a copy, index 4.
+        assert_eq!(m.triangles, vec![[0, 1, 2], [4, 3, 2]]);
+        assert_eq!(m.positions.len(), 5);
+        assert_eq!(m.positions[4], m.positions[1]);
+        let uvs = m.uvs.unwrap();
+        assert_eq!(
+            (uvs[1], uvs[4]),
+            (Vector2::new(1.0, 0.0), Vector2::new(0.5, 0.5))
+        );
+        assert!(parse(text).is_err());
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("quad.obj");
+        std::fs::write(
+            &path,
+            "v 0 0 0\nv 100 0 0\nv 100 100 0\nv 0 100 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n",
+        )
+        .unwrap();
+        let m = read_mesh(&path, 0.01).unwrap();
+        assert_eq!(m.triangles.len(), 2);
+        assert_eq!(m.positions.len(), 4);
+        assert!((m.positions[2] - Vector3::new(1.0, 1.0, 0.0)).norm() < 1e-12);
+        assert_eq!(m.uvs.as_ref().unwrap()[2], Vector2::new(1.0, 1.0));
+        let err = read_mesh(&dir.path().join("missing.obj"), 1.0).unwrap_err();
+        assert!(err.to_string().contains("missing.obj"), "{err}");
     }
 
     #[test]

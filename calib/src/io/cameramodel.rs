@@ -6,8 +6,8 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::Ctx;
 use super::literal::{Node, Value};
+use super::{Ctx, integers, numbers};
 use crate::{CalibError, CameraModel, LensModel, RigidTransform};
 
 /// Builds a camera from a parsed `.cameramodel` dict.
@@ -68,7 +68,7 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
             .ok_or_else(|| ctx.at(root.line, format!("missing key '{key}': expected {what}")))
     };
     let intr_node = required("intrinsics", "a list of numbers")?;
-    let intrinsics = numbers(ctx, intr_node, "intrinsics")?;
+    let intrinsics = numbers(ctx, intr_node, "'intrinsics'")?;
     if intrinsics.len() != lens.num_intrinsics() {
         return Err(ctx.at(
             intr_node.line,
@@ -82,7 +82,7 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
         ));
     }
     let ext_node = required("extrinsics", "6 numbers rt_cam_ref")?;
-    let ext = numbers(ctx, ext_node, "extrinsics")?;
+    let ext = numbers(ctx, ext_node, "'extrinsics'")?;
     let rt: [f64; 6] = ext.as_slice().try_into().map_err(|_| {
         ctx.at(
             ext_node.line,
@@ -93,7 +93,7 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
         )
     })?;
     let size_node = required("imagersize", "[width, height]")?;
-    let size = integers(ctx, size_node, "imagersize")?;
+    let size = integers(ctx, size_node, "'imagersize'")?;
     let imager_size = match size.as_slice() {
         [w, h] if (1..=u32::MAX as i64).contains(w) && (1..=u32::MAX as i64).contains(h) => {
             (*w as u32, *h as u32)
@@ -125,7 +125,7 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
                 })?;
                 let mut pts = Vec::with_capacity(rows.len());
                 for r in rows {
-                    let xy = numbers(ctx, r, "valid_intrinsics_region")?;
+                    let xy = numbers(ctx, r, "'valid_intrinsics_region'")?;
                     match xy.as_slice() {
                         [x, y] => pts.push([*x, *y]),
                         _ => {
@@ -178,59 +178,6 @@ pub(super) fn from_node(ctx: &Ctx, root: &Node) -> Result<CameraModel, CalibErro
         };
     }
     Ok(cam)
-}
-
-fn numbers(ctx: &Ctx, n: &Node, key: &str) -> Result<Vec<f64>, CalibError> {
-    let items = n.value.as_seq().ok_or_else(|| {
-        ctx.at(
-            n.line,
-            format!(
-                "'{key}': expected a list of numbers, got {}",
-                n.value.kind()
-            ),
-        )
-    })?;
-    items
-        .iter()
-        .enumerate()
-        .map(|(i, it)| {
-            it.value.as_f64().ok_or_else(|| {
-                ctx.at(
-                    it.line,
-                    format!(
-                        "'{key}' item {i}: expected a number, got {}",
-                        it.value.kind()
-                    ),
-                )
-            })
-        })
-        .collect()
-}
-
-fn integers(ctx: &Ctx, n: &Node, key: &str) -> Result<Vec<i64>, CalibError> {
-    let items = n.value.as_seq().ok_or_else(|| {
-        ctx.at(
-            n.line,
-            format!(
-                "'{key}': expected a list of integers, got {}",
-                n.value.kind()
-            ),
-        )
-    })?;
-    items
-        .iter()
-        .enumerate()
-        .map(|(i, it)| match it.value {
-            Value::Int(v) => Ok(v),
-            _ => Err(ctx.at(
-                it.line,
-                format!(
-                    "'{key}' item {i}: expected an integer, got {}",
-                    it.value.kind()
-                ),
-            )),
-        })
-        .collect()
 }
 
 /// `{:?}` prints the shortest text that reads back to the same f64 (and valid Python).

@@ -9,6 +9,7 @@ pub mod opencv;
 use std::path::{Path, PathBuf};
 
 use crate::{CalibError, CameraModel};
+use literal::{Node, Value};
 
 /// Where errors point: the file being read.
 pub(crate) struct Ctx {
@@ -23,6 +24,52 @@ impl Ctx {
             message: message.into(),
         }
     }
+}
+
+/// A list node of numbers (ints read as floats). `what` names the list in errors, e.g.
+/// `'intrinsics'`; both readers word their errors through this one function.
+pub(crate) fn numbers(ctx: &Ctx, n: &Node, what: &str) -> Result<Vec<f64>, CalibError> {
+    list(ctx, n, what, ("numbers", "a number"), |v| v.as_f64())
+}
+
+/// A list node of integers (a float is an error).
+pub(crate) fn integers(ctx: &Ctx, n: &Node, what: &str) -> Result<Vec<i64>, CalibError> {
+    list(ctx, n, what, ("integers", "an integer"), |v| match v {
+        Value::Int(i) => Some(*i),
+        _ => None,
+    })
+}
+
+/// `kind`: the plural and the singular of an item, for the error messages.
+fn list<T>(
+    ctx: &Ctx,
+    n: &Node,
+    what: &str,
+    (items_of, an_item): (&str, &str),
+    item: impl Fn(&Value) -> Option<T>,
+) -> Result<Vec<T>, CalibError> {
+    let items = n.value.as_seq().ok_or_else(|| {
+        ctx.at(
+            n.line,
+            format!(
+                "{what}: expected a list of {items_of}, got {}",
+                n.value.kind()
+            ),
+        )
+    })?;
+    (items.iter().enumerate())
+        .map(|(i, it)| {
+            item(&it.value).ok_or_else(|| {
+                ctx.at(
+                    it.line,
+                    format!(
+                        "{what} item {i}: expected {an_item}, got {}",
+                        it.value.kind()
+                    ),
+                )
+            })
+        })
+        .collect()
 }
 
 /// The formats `read_camera_file` recognises.

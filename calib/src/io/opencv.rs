@@ -8,8 +8,8 @@
 //! The YAML reader handles the subset FileStorage writes (block mappings, `!!` tags, flow
 //! sequences spanning lines, plain and quoted scalars); anything else is an error, never a guess.
 
-use super::Ctx;
 use super::literal::{self, Node, Value};
+use super::{Ctx, numbers};
 use crate::{CalibError, CameraModel, LensModel, RigidTransform};
 
 /// Builds a camera from a FileStorage document (the root mapping).
@@ -173,35 +173,10 @@ fn describe(v: &Value) -> String {
 
 /// An `opencv-matrix` (or a plain list of numbers, taken as one row): rows, cols, data.
 fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), CalibError> {
-    let numbers = |data: &Node| -> Result<Vec<f64>, CalibError> {
-        let items = data.value.as_seq().ok_or_else(|| {
-            ctx.at(
-                data.line,
-                format!(
-                    "'{key}' data: expected a list of numbers, got {}",
-                    data.value.kind()
-                ),
-            )
-        })?;
-        items
-            .iter()
-            .enumerate()
-            .map(|(i, it)| {
-                it.value.as_f64().ok_or_else(|| {
-                    ctx.at(
-                        it.line,
-                        format!(
-                            "'{key}' data item {i}: expected a number, got {}",
-                            it.value.kind()
-                        ),
-                    )
-                })
-            })
-            .collect()
-    };
+    let data_what = format!("'{key}' data");
     match &n.value {
         Value::List(_) | Value::Tuple(_) => {
-            let d = numbers(n)?;
+            let d = numbers(ctx, n, &data_what)?;
             Ok((1, d.len(), d))
         }
         Value::Dict(_) => {
@@ -253,7 +228,7 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
                     format!("'{key}': missing 'data' in the opencv-matrix"),
                 )
             })?;
-            let d = numbers(data)?;
+            let d = numbers(ctx, data, &data_what)?;
             if d.len() != rows * cols {
                 return Err(ctx.at(
                     data.line,
