@@ -4,6 +4,8 @@
 pub use facesolve_calib as calib;
 pub use facesolve_cameras as cameras;
 
+// Benchmark problems for `facesolve bench` and the solver's tests; not the library's surface.
+#[doc(hidden)]
 pub mod bench;
 pub mod energies;
 pub mod logging;

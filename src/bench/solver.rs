@@ -7,8 +7,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use super::nist::{NistError, NistProblem, lre};
 use crate::solver::SolverError;
-use crate::solver::nist::{NistError, NistProblem, lre};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {

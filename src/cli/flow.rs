@@ -26,7 +26,25 @@ pub struct FlowArgs {
     pub viz_max: Option<f64>,
     /// DIS quality preset.
     #[arg(long, value_enum, default_value = "medium")]
-    pub preset: DisPreset,
+    pub preset: PresetArg,
+}
+
+/// `--preset`: the command line's names for `DisPreset`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PresetArg {
+    Ultrafast,
+    Fast,
+    Medium,
+}
+
+impl From<PresetArg> for DisPreset {
+    fn from(p: PresetArg) -> Self {
+        match p {
+            PresetArg::Ultrafast => DisPreset::Ultrafast,
+            PresetArg::Fast => DisPreset::Fast,
+            PresetArg::Medium => DisPreset::Medium,
+        }
+    }
 }
 
 pub fn read_rgb(path: &Path) -> anyhow::Result<FloatImage> {
@@ -39,14 +57,15 @@ pub fn read_rgb(path: &Path) -> anyhow::Result<FloatImage> {
 pub fn run(args: FlowArgs) -> anyhow::Result<()> {
     let a = read_rgb(&args.a)?;
     let b = read_rgb(&args.b)?;
-    let engine = DisFlow::new(args.preset)?;
+    let preset = DisPreset::from(args.preset);
+    let engine = DisFlow::new(preset)?;
     let t = std::time::Instant::now();
     let flow = engine
         .flow(&a, &b)
         .with_context(|| format!("flow from {} to {}", args.a.display(), args.b.display()))?;
     tracing::info!(
         "DIS {:?} flow {}x{} in {:.1} ms",
-        args.preset,
+        preset,
         flow.width,
         flow.height,
         t.elapsed().as_secs_f64() * 1e3

@@ -12,7 +12,8 @@
 //! - `sparse` / `linear`: block-sparse Jacobian and normal equations (assembled in parallel),
 //!   dense and sparse (faer) Cholesky, block-tridiagonal chains.
 //! - [`options`], [`summary`]: settings and per-iteration records, `full_report()`.
-//! - [`nist`]: the NIST StRD nonlinear regression problems, for benchmarks.
+//!
+//! Not here: the benchmark problems (NIST StRD, chains, bundle adjustment) are `crate::bench`.
 //!
 //! # Example
 //!
@@ -59,7 +60,6 @@ pub mod cost;
 pub mod dogleg;
 mod linear;
 pub mod loss;
-pub mod nist;
 pub mod options;
 pub mod problem;
 mod sparse;

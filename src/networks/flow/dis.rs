@@ -10,7 +10,7 @@ use super::{FlowError, FlowField, OpticalFlow};
 use crate::networks::crop::FloatImage;
 
 /// DIS quality presets, as OpenCV names them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DisPreset {
     Ultrafast,
     Fast,

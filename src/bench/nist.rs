@@ -7,9 +7,7 @@
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
-use super::cost::CostFunction;
-use super::loss::Loss;
-use super::problem::{ParameterBlockId, Problem};
+use crate::solver::{CostFunction, Loss, ParameterBlockId, Problem};
 
 #[derive(Debug, thiserror::Error)]
 pub enum NistError {
