@@ -12,6 +12,9 @@
 /// Return `false` when the residuals cannot be evaluated at these parameters (outside the
 /// model's domain, a point behind a camera): the solver then rejects the step that led there,
 /// as Ceres does. Implementations must be `Send + Sync`: blocks are evaluated in parallel.
+// Issue 13 asks for `evaluate` to return a `Result` carrying why a block failed. That changes
+// every implementation (the energies' blocks included), so it is left to the change that lands
+// the solve pipeline together with those blocks; until then a failing block logs its reason.
 pub trait CostFunction: Send + Sync {
     fn num_residuals(&self) -> usize;
     fn parameter_block_sizes(&self) -> &[usize];

@@ -1,332 +1,15 @@
-//! Solvers for the regularised normal equations (H + diag(d)) x = b, where H's upper block
-//! triangle is stored as in [`Layout`]: dense Cholesky, sparse Cholesky with the symbolic
-//! factorisation computed once per solve, block-tridiagonal elimination for chains, and the
-//! Schur complement that eliminates an independent set of blocks (Ceres's SPARSE_SCHUR idea).
+//! The Schur complement on an independent set of variable blocks (Ceres's SPARSE_SCHUR idea):
+//! bundle adjustment's points eliminated, the reduced camera system factored densely or by
+//! [`SparseState`].
 
 use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt as SparseLlt, SymbolicLlt};
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use faer::{Mat, Side};
 use rayon::prelude::*;
 
-use super::SolverError;
-use super::options::LinearSolverType;
-use super::sparse::Layout;
-
-/// Reduced (Schur) systems up to this size are factored densely: a dense Cholesky of 1,000
-/// unknowns takes a few milliseconds, less than a sparse one's bookkeeping.
-const REDUCED_DENSE_MAX: usize = 1000;
-
-pub(crate) enum NormalSolver {
-    Dense,
-    Sparse(Box<SparseState>),
-    Chain(ChainState),
-    Schur(Box<SchurState>),
-}
-
-pub(crate) struct SparseState {
-    pattern: SymbolicSparseColMat<usize>,
-    symbolic: SymbolicLlt<usize>,
-    /// Index into the stored Hessian of every CSC value (upper triangle).
-    src: Vec<usize>,
-    /// CSC position of each diagonal entry.
-    diag_pos: Vec<usize>,
-    values: Vec<f64>,
-}
-
-pub(crate) struct ChainState {
-    diag: Vec<usize>,
-    /// Stored block (i, i+1) if any residual couples i and i+1.
-    upper: Vec<Option<usize>>,
-}
-
-impl NormalSolver {
-    /// `group`: the variable blocks the user named for elimination (Schur), if any.
-    pub fn new(
-        kind: LinearSolverType,
-        layout: &Layout,
-        dense_max: usize,
-        group: Option<&[usize]>,
-    ) -> Result<(NormalSolver, LinearSolverType), SolverError> {
-        let kind = match kind {
-            LinearSolverType::Auto if layout.num_free() <= dense_max => {
-                LinearSolverType::DenseCholesky
-            }
-            LinearSolverType::Auto if layout.is_chain() && group.is_none() => {
-                LinearSolverType::BlockTridiagonal
-            }
-            LinearSolverType::Auto => {
-                let elim = match group {
-                    Some(g) => g.to_vec(),
-                    None => automatic_elimination_group(layout),
-                };
-                let eliminated: usize = elim.iter().map(|&v| layout.var_size(v)).sum();
-                // Worth it when most unknowns go: the reduced system is then small (bundle
-                // adjustment: the points), or no worse than the full one.
-                if 2 * eliminated >= layout.num_free() {
-                    let state = SchurState::new(layout, &elim, dense_max.max(REDUCED_DENSE_MAX))?;
-                    return Ok((
-                        NormalSolver::Schur(Box::new(state)),
-                        LinearSolverType::Schur,
-                    ));
-                }
-                LinearSolverType::SparseCholesky
-            }
-            k => k,
-        };
-        let solver = match kind {
-            LinearSolverType::DenseCholesky => NormalSolver::Dense,
-            LinearSolverType::SparseCholesky => {
-                NormalSolver::Sparse(Box::new(SparseState::for_layout(layout)?))
-            }
-            LinearSolverType::BlockTridiagonal => {
-                if !layout.is_chain() {
-                    return Err(SolverError::InvalidProblem(
-                        "the block-tridiagonal solver needs every residual block to couple at most two consecutive free parameter blocks".into(),
-                    ));
-                }
-                NormalSolver::Chain(ChainState::new(layout))
-            }
-            LinearSolverType::Schur => {
-                let elim = match group {
-                    Some(g) => g.to_vec(),
-                    None => automatic_elimination_group(layout),
-                };
-                NormalSolver::Schur(Box::new(SchurState::new(
-                    layout,
-                    &elim,
-                    dense_max.max(REDUCED_DENSE_MAX),
-                )?))
-            }
-            LinearSolverType::Auto => unreachable!("resolved above"),
-        };
-        Ok((solver, kind))
-    }
-
-    /// Number of variable blocks the Schur path eliminates (0 for the other solvers).
-    pub fn num_eliminated_blocks(&self) -> usize {
-        match self {
-            NormalSolver::Schur(s) => s.elim.len(),
-            _ => 0,
-        }
-    }
-
-    /// Solves (H + diag(d)) x = b; `None` when the factorisation fails (not positive definite
-    /// to working precision) or the solution is not finite.
-    pub fn solve(
-        &mut self,
-        layout: &Layout,
-        hess: &[f64],
-        d: &[f64],
-        b: &[f64],
-    ) -> Option<Vec<f64>> {
-        let x = match self {
-            NormalSolver::Dense => solve_dense(layout, hess, d, b),
-            NormalSolver::Sparse(s) => s.solve(hess, d, b),
-            NormalSolver::Chain(c) => c.solve(layout, hess, d, b),
-            NormalSolver::Schur(s) => s.solve(layout, hess, d, b),
-        }?;
-        x.iter().all(|v| v.is_finite()).then_some(x)
-    }
-}
-
-/// A maximal independent set of variable blocks in the graph of JᵀJ, taken greedily by
-/// increasing degree (then size, then order), as Ceres's automatic Schur ordering does: in
-/// bundle adjustment these are the points, each seen by a few cameras.
-pub(crate) fn automatic_elimination_group(layout: &Layout) -> Vec<usize> {
-    let nv = layout.num_vars();
-    let mut adj = vec![Vec::new(); nv];
-    for h in layout.hblocks.iter().filter(|h| h.row != h.col) {
-        adj[h.row].push(h.col);
-        adj[h.col].push(h.row);
-    }
-    let mut order: Vec<usize> = (0..nv).collect();
-    order.sort_by_key(|&v| (adj[v].len(), layout.var_size(v), v));
-    let mut blocked = vec![false; nv];
-    let mut group = Vec::new();
-    for v in order {
-        if blocked[v] {
-            continue;
-        }
-        group.push(v);
-        blocked[v] = true;
-        for &u in &adj[v] {
-            blocked[u] = true;
-        }
-    }
-    group.sort_unstable();
-    group
-}
-
-fn solve_dense(layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
-    let n = layout.num_free();
-    let full = layout.dense_hessian(hess);
-    let a = Mat::from_fn(n, n, |i, j| {
-        full[j * n + i] + if i == j { d[i] } else { 0.0 }
-    });
-    let llt = a.llt(Side::Lower).ok()?;
-    let mut x = Mat::from_fn(n, 1, |i, _| b[i]);
-    llt.solve_in_place(x.as_mut());
-    Some((0..n).map(|i| x[(i, 0)]).collect())
-}
-
-impl SparseState {
-    fn for_layout(layout: &Layout) -> Result<SparseState, SolverError> {
-        let blocks: Vec<(usize, usize, usize)> = layout
-            .hblocks
-            .iter()
-            .map(|h| (h.row, h.col, h.offset))
-            .collect();
-        SparseState::from_blocks(&layout.var_offset, &blocks)
-    }
-
-    /// The symmetric matrix whose upper block triangle is `blocks` (block row ≤ block column,
-    /// each stored row-major at its offset), with block `i` spanning scalars
-    /// `offsets[i]..offsets[i + 1]`; every diagonal block must be present.
-    fn from_blocks(
-        offsets: &[usize],
-        blocks: &[(usize, usize, usize)],
-    ) -> Result<SparseState, SolverError> {
-        let nb = offsets.len() - 1;
-        let n = offsets[nb];
-        let size = |i: usize| offsets[i + 1] - offsets[i];
-        let mut cols: Vec<Vec<usize>> = vec![Vec::new(); nb];
-        for (k, &(_, c, _)) in blocks.iter().enumerate() {
-            cols[c].push(k);
-        }
-        for c in &mut cols {
-            c.sort_by_key(|&k| blocks[k].0);
-        }
-        let mut col_ptr = Vec::with_capacity(n + 1);
-        col_ptr.push(0usize);
-        let mut row_idx = Vec::new();
-        let mut src = Vec::new();
-        let mut diag_pos = vec![usize::MAX; n];
-        for (j, list) in cols.iter().enumerate() {
-            let nj = size(j);
-            for bcol in 0..nj {
-                let c = offsets[j] + bcol;
-                for &k in list {
-                    let (row, _, offset) = blocks[k];
-                    let oi = offsets[row];
-                    let rows = if row == j { bcol + 1 } else { size(row) };
-                    for a in 0..rows {
-                        if oi + a == c {
-                            diag_pos[c] = row_idx.len();
-                        }
-                        row_idx.push(oi + a);
-                        src.push(offset + a * nj + bcol);
-                    }
-                }
-                col_ptr.push(row_idx.len());
-            }
-        }
-        if diag_pos.contains(&usize::MAX) {
-            return Err(SolverError::LinearSolver(
-                "sparse pattern without a diagonal block".into(),
-            ));
-        }
-        let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
-        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Upper)
-            .map_err(|e| SolverError::LinearSolver(format!("symbolic Cholesky: {e:?}")))?;
-        let values = vec![0.0; src.len()];
-        Ok(SparseState {
-            pattern,
-            symbolic,
-            src,
-            diag_pos,
-            values,
-        })
-    }
-
-    /// Solves (A + diag(d)) x = b with A's blocks read from `stored`.
-    fn solve(&mut self, stored: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
-        let n = d.len();
-        self.values
-            .par_iter_mut()
-            .zip(self.src.par_iter())
-            .with_min_len(4096)
-            .for_each(|(v, &s)| *v = stored[s]);
-        for (c, &p) in self.diag_pos.iter().enumerate() {
-            self.values[p] += d[c];
-        }
-        let mat = SparseColMatRef::new(self.pattern.as_ref(), &self.values);
-        let llt = SparseLlt::try_new_with_symbolic(self.symbolic.clone(), mat, Side::Upper).ok()?;
-        let mut x = Mat::from_fn(n, 1, |i, _| b[i]);
-        llt.solve_in_place(x.as_mut());
-        Some((0..n).map(|i| x[(i, 0)]).collect())
-    }
-}
-
-impl ChainState {
-    fn new(layout: &Layout) -> ChainState {
-        let nv = layout.num_vars();
-        let mut diag = vec![0; nv];
-        let mut upper = vec![None; nv];
-        for (k, h) in layout.hblocks.iter().enumerate() {
-            if h.row == h.col {
-                diag[h.row] = k;
-            } else {
-                upper[h.row] = Some(k);
-            }
-        }
-        ChainState { diag, upper }
-    }
-
-    /// Block elimination along the chain: S₀ = A₀, Sᵢ₊₁ = Aᵢ₊₁ − Bᵢᵀ Sᵢ⁻¹ Bᵢ, then back
-    /// substitution. Work and memory are linear in the number of blocks.
-    fn solve(&self, layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
-        let nv = layout.num_vars();
-        // X_i = S_i⁻¹ B_i and z_i = S_i⁻¹ y_i, kept for the back substitution.
-        let mut xs: Vec<Option<Mat<f64>>> = Vec::with_capacity(nv);
-        let mut zs: Vec<Mat<f64>> = Vec::with_capacity(nv);
-        let mut prev: Option<(Mat<f64>, Mat<f64>, Mat<f64>)> = None; // (B, X, y) of block i-1
-        for i in 0..nv {
-            let n = layout.var_size(i);
-            let o = layout.var_offset[i];
-            let blk = layout.hess_block(hess, self.diag[i]);
-            let mut s = Mat::from_fn(n, n, |a, c| {
-                let v = if a <= c {
-                    blk[a * n + c]
-                } else {
-                    blk[c * n + a]
-                };
-                v + if a == c { d[o + a] } else { 0.0 }
-            });
-            let mut y = Mat::from_fn(n, 1, |a, _| b[o + a]);
-            if let Some((bp, xp, yp)) = prev.take() {
-                s -= bp.transpose() * &xp;
-                y -= xp.transpose() * &yp;
-            }
-            let llt = s.llt(Side::Lower).ok()?;
-            let z = llt.solve(&y);
-            let x = self.upper[i].map(|k| {
-                let nj = layout.var_size(i + 1);
-                let ub = layout.hess_block(hess, k);
-                let bm = Mat::from_fn(n, nj, |a, c| ub[a * nj + c]);
-                let x = llt.solve(&bm);
-                prev = Some((bm, x.clone(), y.clone()));
-                x
-            });
-            xs.push(x);
-            zs.push(z);
-        }
-        let mut out = vec![0.0; layout.num_free()];
-        let mut next: Option<Mat<f64>> = None;
-        for i in (0..nv).rev() {
-            let mut xi = zs[i].clone();
-            if let (Some(x), Some(xn)) = (&xs[i], &next) {
-                xi -= x * xn;
-            }
-            let o = layout.var_offset[i];
-            for a in 0..layout.var_size(i) {
-                out[o + a] = xi[(a, 0)];
-            }
-            next = Some(xi);
-        }
-        Some(out)
-    }
-}
+use super::LinearStrategy;
+use super::sparse::SparseState;
+use crate::solver::SolverError;
+use crate::solver::sparse::Layout;
 
 /// In-place Cholesky A = L Lᵀ of a small row-major n × n block (lower triangle written, upper
 /// left as is); false unless positive definite to working precision.
@@ -446,7 +129,7 @@ struct ReducedBlock {
     pairs: std::ops::Range<usize>,
 }
 
-enum ReducedSolver {
+pub(super) enum ReducedSolver {
     Empty,
     Dense,
     Sparse(Box<SparseState>),
@@ -457,7 +140,7 @@ enum ReducedSolver {
 /// when small, else sparse with a symbolic factorisation made once), then the eliminated blocks
 /// follow by back substitution. Every step runs in parallel over blocks, and all workspaces are
 /// allocated once per solve. Algebraically the same solution as the plain Cholesky paths.
-pub(crate) struct SchurState {
+pub(super) struct SchurState {
     /// Eliminated variable blocks, their diagonal H blocks and their slots.
     elim: Vec<usize>,
     elim_diag: Vec<usize>,
@@ -484,7 +167,7 @@ pub(crate) struct SchurState {
     rblocks: Vec<ReducedBlock>,
     pairs: Vec<(usize, usize)>,
     rblock_len: Vec<usize>,
-    backend: ReducedSolver,
+    pub(super) backend: ReducedSolver,
     // Workspaces.
     fac: Vec<f64>,
     y: Vec<f64>,
@@ -495,7 +178,7 @@ pub(crate) struct SchurState {
 
 impl SchurState {
     /// `reduced_dense_max`: reduced systems up to this many unknowns are factored densely.
-    fn new(
+    pub(super) fn new(
         layout: &Layout,
         elim: &[usize],
         reduced_dense_max: usize,
@@ -662,7 +345,13 @@ impl SchurState {
         })
     }
 
-    fn solve(&mut self, layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+    fn solve_schur(
+        &mut self,
+        layout: &Layout,
+        hess: &[f64],
+        d: &[f64],
+        b: &[f64],
+    ) -> Option<Vec<f64>> {
         let t0 = std::time::Instant::now();
         let (elim, elim_diag, elim_slots) = (&self.elim, &self.elim_diag, &self.elim_slots);
         let (slot_keep, slot_h, slot_tr, slot_off, slot_ne) = (
@@ -902,7 +591,7 @@ impl SchurState {
                 llt.solve_in_place(x.as_mut());
                 (0..nr).map(|i| x[(i, 0)]).collect()
             }
-            ReducedSolver::Sparse(sp) => sp.solve(&self.s, &dk, &rhs)?,
+            ReducedSolver::Sparse(sp) => sp.solve_stored(&self.s, &dk, &rhs)?,
         };
         let t3 = t0.elapsed();
         // 4. Back substitution: x_e = y_e − Σ_a W_aeᵀ x_a.
@@ -948,178 +637,12 @@ impl SchurState {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::solver::{CostFunction, Loss, Problem};
-    use rand::{RngExt, SeedableRng};
-
-    /// r = Σ_b A_b x_b − t with random A_b.
-    struct RandomLinear {
-        m: usize,
-        sizes: Vec<usize>,
-        a: Vec<Vec<f64>>,
-        t: Vec<f64>,
+impl LinearStrategy for SchurState {
+    fn solve(&mut self, layout: &Layout, hess: &[f64], d: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+        self.solve_schur(layout, hess, d, b)
     }
 
-    impl CostFunction for RandomLinear {
-        fn num_residuals(&self) -> usize {
-            self.m
-        }
-        fn parameter_block_sizes(&self) -> &[usize] {
-            &self.sizes
-        }
-        fn evaluate(
-            &self,
-            p: &[&[f64]],
-            r: &mut [f64],
-            jac: Option<&mut [Option<&mut [f64]>]>,
-        ) -> bool {
-            r.iter_mut().zip(&self.t).for_each(|(r, t)| *r = -t);
-            for (b, (x, a)) in p.iter().zip(&self.a).enumerate() {
-                let n = self.sizes[b];
-                for k in 0..self.m {
-                    r[k] += (0..n).map(|c| a[k * n + c] * x[c]).sum::<f64>();
-                }
-            }
-            if let Some(jac) = jac {
-                for (j, a) in jac.iter_mut().zip(&self.a) {
-                    if let Some(j) = j.as_deref_mut() {
-                        j.copy_from_slice(a);
-                    }
-                }
-            }
-            true
-        }
-    }
-
-    /// A random bundle-adjustment-shaped problem: `cams` blocks (sizes 6 and 4), `points`
-    /// blocks (sizes 3 and 2), each point seen by 2–3 cameras in a ring, some camera-camera
-    /// residuals, a three-block residual, one constant camera, and a few points added before
-    /// the cameras (so their camera blocks are stored transposed).
-    fn random_ba(seed: u64, cams: usize, points: usize) -> (Problem, Vec<usize>) {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut u = move || rng.random::<f64>() * 2.0 - 1.0;
-        let mut p = Problem::new();
-        let early: Vec<_> = (0..3)
-            .map(|_| p.add_parameter_block(&[u(), u(), u()]))
-            .collect();
-        let cam_ids: Vec<_> = (0..cams)
-            .map(|i| {
-                let n = if i % 3 == 0 { 4 } else { 6 };
-                p.add_parameter_block(&(0..n).map(|_| u()).collect::<Vec<_>>())
-            })
-            .collect();
-        let mut pts = early.clone();
-        for i in 0..points {
-            let n = if i % 4 == 0 { 2 } else { 3 };
-            pts.push(p.add_parameter_block(&(0..n).map(|_| u()).collect::<Vec<_>>()));
-        }
-        let mut add = |p: &mut Problem, ids: &[crate::solver::ParameterBlockId], m: usize| {
-            let sizes: Vec<usize> = ids.iter().map(|id| p.parameters(*id).len()).collect();
-            let a = sizes
-                .iter()
-                .map(|n| (0..m * n).map(|_| u()).collect())
-                .collect();
-            let t = (0..m).map(|_| u()).collect();
-            p.add_residual_block(RandomLinear { m, sizes, a, t }, Loss::Trivial, ids)
-                .unwrap();
-        };
-        for (i, &pt) in pts.iter().enumerate() {
-            let seen = 2 + i % 2;
-            for k in 0..seen {
-                add(&mut p, &[cam_ids[(i + k) % cams], pt], 2);
-            }
-        }
-        add(&mut p, &[cam_ids[0], cam_ids[1], pts[5]], 3);
-        add(&mut p, &[cam_ids[2], cam_ids[cams - 1]], 4);
-        p.set_parameter_block_constant(cam_ids[cams / 2]).unwrap();
-        let eliminated = pts.iter().map(|id| id.index()).collect();
-        (p, eliminated)
-    }
-
-    fn solve_with(
-        solver: NormalSolver,
-        layout: &Layout,
-        hess: &[f64],
-        d: &[f64],
-        b: &[f64],
-    ) -> Vec<f64> {
-        let mut solver = solver;
-        solver.solve(layout, hess, d, b).expect("positive definite")
-    }
-
-    #[test]
-    fn schur_solves_match_sparse_and_dense_cholesky() {
-        for (seed, cams, points, reduced_dense_max) in
-            [(1, 5, 30, 1000), (2, 12, 90, 1000), (3, 40, 120, 0)]
-        {
-            let (p, params) = random_ba(seed, cams, points);
-            let layout = Layout::new(&p);
-            let x = layout.gather(&p);
-            let mut r = vec![0.0; layout.num_residuals()];
-            let mut jac = vec![0.0; *layout.jac_offset.last().unwrap()];
-            layout.evaluate(&p, &x, &mut r, Some(&mut jac)).unwrap();
-            let mut hess = vec![0.0; layout.hess_len];
-            layout.assemble_hessian(&jac, &mut hess);
-            let n = layout.num_free();
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 100);
-            let d: Vec<f64> = (0..n).map(|_| 1e-3 * rng.random::<f64>()).collect();
-            let b: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
-            let dense = solve_with(NormalSolver::Dense, &layout, &hess, &d, &b);
-            let sparse = solve_with(
-                NormalSolver::Sparse(Box::new(SparseState::for_layout(&layout).unwrap())),
-                &layout,
-                &hess,
-                &d,
-                &b,
-            );
-            let group: Vec<usize> = params
-                .iter()
-                .map(|&q| layout.var_of_param[q])
-                .filter(|&v| v != usize::MAX)
-                .collect();
-            let auto = automatic_elimination_group(&layout);
-            assert_eq!(auto, group, "the automatic group is the points");
-            let state = SchurState::new(&layout, &group, reduced_dense_max).unwrap();
-            let backend_sparse = matches!(state.backend, ReducedSolver::Sparse(_));
-            assert_eq!(backend_sparse, reduced_dense_max == 0, "seed {seed}");
-            let schur = solve_with(NormalSolver::Schur(Box::new(state)), &layout, &hess, &d, &b);
-            let scale = dense.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (name, x) in [("sparse", &sparse), ("schur", &schur)] {
-                let worst = x
-                    .iter()
-                    .zip(&dense)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0, f64::max);
-                assert!(
-                    worst <= 1e-10 * scale,
-                    "seed {seed}: {name} differs from dense by {worst} (scale {scale})"
-                );
-            }
-            let worst = schur
-                .iter()
-                .zip(&sparse)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
-            assert!(
-                worst <= 1e-10 * scale,
-                "seed {seed}: schur vs sparse {worst}"
-            );
-        }
-    }
-
-    #[test]
-    fn elimination_group_must_be_independent() {
-        let (p, _) = random_ba(4, 5, 20);
-        let layout = Layout::new(&p);
-        // Blocks 3 and 4 are two cameras sharing the three-block residual.
-        let err = SchurState::new(&layout, &[3, 4], 1000)
-            .err()
-            .expect("rejected");
-        assert!(err.to_string().contains("independent"), "{err}");
-        // Every block eliminated would leave an empty reduced system only if independent:
-        // a single camera is fine.
-        assert!(SchurState::new(&layout, &[3], 1000).is_ok());
+    fn num_eliminated_blocks(&self) -> usize {
+        self.elim.len()
     }
 }
