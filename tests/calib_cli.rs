@@ -1,7 +1,9 @@
 //! The `facesolve calib ...` and `facesolve demo` commands, run as a user runs them.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use facesolve::calib::{self, CameraModel};
 use nalgebra::{Rotation3, Vector3};
@@ -15,17 +17,8 @@ fn cam(name: &str) -> PathBuf {
     Path::new(RIG).join(format!("{name}.cameramodel"))
 }
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("facesolve-it-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facesolve"))
-        .args(args)
-        .output()
-        .expect("the facesolve binary runs")
+    common::output(args)
 }
 
 fn ok(args: &[&str]) -> String {
@@ -82,7 +75,8 @@ fn write_points(path: &Path, pts: &[Vector3<f64>]) {
 
 #[test]
 fn project_unproject_round_trip_at_full_precision() {
-    let dir = tmpdir("proj");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let pts = points();
     let pts_csv = dir.join("points.csv");
     write_points(&pts_csv, &pts);
@@ -132,7 +126,8 @@ fn project_unproject_round_trip_at_full_precision() {
 
 #[test]
 fn project_in_the_reference_frame_applies_the_extrinsics() {
-    let dir = tmpdir("projref");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let pts = points();
     let pts_csv = dir.join("points.csv");
     write_points(&pts_csv, &pts);
@@ -158,7 +153,8 @@ fn project_in_the_reference_frame_applies_the_extrinsics() {
 
 #[test]
 fn show_prints_the_summary_and_writes_a_png() {
-    let dir = tmpdir("show");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let png = dir.join("dist.png");
     let out = ok(&[
         "calib",
@@ -188,7 +184,8 @@ fn diff_rms(out: &str) -> f64 {
 
 #[test]
 fn diff_of_a_rotated_copy_is_zero_after_fitting() {
-    let dir = tmpdir("diff");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let c0 = cam("cam0");
     let a = calib::read_camera_file(&c0).unwrap();
     // The same lens, turned by a known rotation (as if re-mounted).
@@ -247,7 +244,8 @@ fn stereo_reports_the_rig() {
 
 #[test]
 fn demo_writes_its_files() {
-    let dir = tmpdir("demo").join("out");
+    let tmp = common::tempdir();
+    let dir = tmp.path().join("out");
     let out = ok(&["demo", "--out", dir.to_str().unwrap()]);
     for f in [
         "cam0.cameramodel",
@@ -265,7 +263,8 @@ fn demo_writes_its_files() {
 
 #[test]
 fn bad_inputs_fail_with_the_file_named() {
-    let dir = tmpdir("bad");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let c0 = cam("cam0");
     let c0s = c0.to_str().unwrap();
 
@@ -354,7 +353,8 @@ fn bad_inputs_fail_with_the_file_named() {
 
 #[test]
 fn unproject_of_the_principal_point_is_the_axis() {
-    let dir = tmpdir("axis");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let model = calib::read_camera_file(&cam("cam0")).unwrap();
     let (cx, cy) = model.principal_point();
     let px = dir.join("c.csv");
@@ -383,7 +383,8 @@ fn every_malformed_camera_file_fails_cleanly_in_every_command() {
     files.sort();
     assert!(files.len() >= 10, "corpus at {}", corpus.display());
     let good = cam("cam0");
-    let dir = tmpdir("malformed");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let pts = dir.join("p.csv");
     std::fs::write(&pts, "x,y,z\n0,0,1\n").unwrap();
     for f in &files {
@@ -414,7 +415,8 @@ fn opencv_camera_files_work_too() {
 #[test]
 fn undistort_writes_plates_of_the_same_type_and_the_pinhole_camera() {
     use facesolve::cameras::{ColorEncoding, Plate, PlateData, SampleType};
-    let dir = tmpdir("undistort");
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let c0 = cam("cam0");
     // A 16-bit grey gradient plate and a half-float EXR plate of cam0's size.
     let (w, h) = (720u32, 540u32);

@@ -1,6 +1,6 @@
 //! `facesolve flow A B --out flow.exr --viz flow.png` end to end on a shifted texture pair.
 
-use std::process::Command;
+mod common;
 
 use facesolve::networks::flow::FlowField;
 
@@ -18,13 +18,13 @@ fn texture_png(path: &std::path::Path, shift: [f64; 2]) {
 
 #[test]
 fn flow_cli_writes_exr_and_colour_png() {
-    let dir = std::env::temp_dir().join(format!("facesolve-cli-flow-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let (a, b) = (dir.join("a.png"), dir.join("b.png"));
     texture_png(&a, [0.0, 0.0]);
     texture_png(&b, [2.5, 1.0]);
     let (exr, png) = (dir.join("flow.exr"), dir.join("flow.png"));
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .args(["flow", a.to_str().unwrap(), b.to_str().unwrap(), "--out"])
         .arg(&exr)
         .arg("--viz")
@@ -44,12 +44,11 @@ fn flow_cli_writes_exr_and_colour_png() {
     let viz = image::open(&png).unwrap().to_rgb8();
     assert_eq!(viz.dimensions(), (160, 120));
     // bad input names the file
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .args(["flow", "/nonexistent/x.png", b.to_str().unwrap(), "--out"])
         .arg(&exr)
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/x.png"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -2,7 +2,7 @@
 //! scikit-image's astronaut.png: the lm.json layout the issue names, the overlay, and the JVP
 //! check's report.
 
-use std::process::Command;
+mod common;
 
 use facesolve::networks::store;
 
@@ -22,10 +22,10 @@ fn landmarks_cli_writes_json_overlay_and_checks_the_jvp() {
     let astronaut = store::astronaut_png().unwrap_or_else(|e| {
         panic!("{e}\nthe real-model tests need the fetched assets: run scripts/fetch-assets.sh")
     });
-    let dir = std::env::temp_dir().join(format!("facesolve-cli-lm-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = common::tempdir();
+    let dir = tmp.path();
     let (json, overlay) = (dir.join("lm.json"), dir.join("overlay.png"));
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .arg("landmarks")
         .arg(&astronaut)
         .arg("--out")
@@ -107,12 +107,11 @@ fn landmarks_cli_writes_json_overlay_and_checks_the_jvp() {
     assert!(raw.is_finite() && raw < 0.1, "{last}");
 
     // bad input names the file
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .args(["landmarks", "/nonexistent/plate.png", "--out"])
         .arg(&json)
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/plate.png"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -280,8 +280,13 @@ fn any_onnx_file_gets_the_same_linearisation_and_bad_shapes_are_errors() {
         .model(ModelId::BlazeFace)
         .unwrap_or_else(|e| panic!("{e}"));
     // Network::from_onnx linearises on first use (the fetched venv's Python), then caches by SHA-256.
-    let generic = facesolve::networks::Network::from_onnx(&store, &files.onnx).unwrap();
-    let pinned = facesolve::networks::Network::from_store(&store, ModelId::BlazeFace).unwrap();
+    // Both run on tract, whose JVP evaluates the linearised graph: with the native engine
+    // (the default) both would answer through the same native plan and could not differ.
+    let tract = facesolve::networks::EngineKind::Tract;
+    let mut generic = facesolve::networks::Network::from_onnx(&store, &files.onnx).unwrap();
+    generic.set_engine(tract).unwrap();
+    let mut pinned = facesolve::networks::Network::from_store(&store, ModelId::BlazeFace).unwrap();
+    pinned.set_engine(tract).unwrap();
     let x = ArrayD::from_shape_fn(IxDyn(&[1, 128, 128, 3]), |d| {
         ((d[1] * 7 + d[2] * 3 + d[3]) % 17) as f32 / 8.5 - 1.0
     });

@@ -3,10 +3,10 @@
 //! antialiased render, the 1e-3 bar, at the default framing and at a turned pose where
 //! the face's rim and eye holes move across pixel centres.
 
-use std::process::Command;
+mod common;
 
 fn max_relative_error(args: &[&str]) -> f64 {
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .args(["render", "--check-gradients"])
         .args(args)
         .output()
@@ -69,7 +69,7 @@ fn tangents_match_central_differences_at_a_coarse_step() {
 /// errors, largest share first, with the triangle and rig part each of the three renders shows.
 #[test]
 fn worst_pixels_name_the_pixel_triangles_and_parts() {
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let out = common::command()
         .args(["render", "--check-gradients", "--worst-pixels", "4"])
         .output()
         .expect("run facesolve");

@@ -1,21 +1,12 @@
 //! `facesolve report` end to end: two small tracks with a known offset.
 
 use std::path::Path;
-use std::process::Command;
 
 use serde_json::{Value, json};
 
-fn facesolve(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
-        .args(args)
-        .output()
-        .expect("run facesolve");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+
+use common::facesolve;
 
 /// The reference's head at frame `f`: (rz radians, translation metres), rx = 180 deg, ry = 0.
 fn pose_at(f: i64) -> (f64, [f64; 3]) {
@@ -59,7 +50,7 @@ fn near(v: &Value, expected: f64, tol: f64) {
 
 #[test]
 fn report_measures_a_known_offset_and_draws_plots() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = common::tempdir();
     write_tracks(dir.path());
     let out = dir.path().join("out");
     let (ok, stdout, err) = facesolve(&[
@@ -141,7 +132,7 @@ fn report_measures_a_known_offset_and_draws_plots() {
 
 #[test]
 fn report_errors_name_the_file_and_line() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = common::tempdir();
     write_tracks(dir.path());
     let bad = dir.path().join("bad.chan");
     std::fs::write(&bad, "1 0 0 0.9 180 0 0\n2 0 0 0.9 180 zero 0\n").unwrap();
@@ -162,7 +153,7 @@ fn report_errors_name_the_file_and_line() {
 /// points from `[rig]`. The demo rig needs the canonical mesh of scripts/fetch-assets.sh.
 #[test]
 fn report_takes_defaults_from_the_shoot_manifest() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = common::tempdir();
     write_tracks(dir.path());
     let manifest = r#"
 [shoot]

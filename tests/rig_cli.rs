@@ -1,19 +1,9 @@
 //! `facesolve rig` end to end. The demo rig needs the canonical mesh that scripts/fetch-assets.sh
 //! caches; without it these tests fail with the error that says to run that script.
 
-use std::process::Command;
+mod common;
 
-fn facesolve(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
-        .args(args)
-        .output()
-        .expect("run facesolve");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::facesolve;
 
 #[test]
 fn rig_info_describes_the_demo_rig() {
@@ -42,7 +32,7 @@ fn rig_info_explains_a_bad_rig_path() {
 
 #[test]
 fn rig_pictures_writes_one_png_per_shape() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = common::tempdir();
     let out_dir = dir.path().join("img");
     let (ok, out, err) = facesolve(&["rig", "pictures", "--out", out_dir.to_str().unwrap()]);
     assert!(ok, "{err}");

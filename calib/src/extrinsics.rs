@@ -167,6 +167,18 @@ mod tests {
     use super::*;
 
     #[test]
+    fn look_at_puts_the_target_on_the_optical_axis_with_rows_level() {
+        let (centre, target) = (Vector3::new(0.15, -0.02, 0.0), Vector3::new(0.0, 0.0, 0.6));
+        let t = RigidTransform::look_at(&centre, &target);
+        assert!(t.apply(&centre).norm() < 1e-15);
+        let on_axis = t.apply(&target);
+        assert!(on_axis.x.abs() < 1e-15 && on_axis.y.abs() < 1e-15 && on_axis.z > 0.0);
+        // Camera x is perpendicular to the reference +y: image rows stay level.
+        assert!(t.matrix().row(0)[1].abs() < 1e-15);
+        assert!((t.matrix().determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
     fn rt_round_trip_and_inverse() {
         let rt = [0.1, -0.2, 0.3, 1.0, 2.0, -3.0];
         let t = RigidTransform::from_rt(rt);

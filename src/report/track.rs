@@ -552,7 +552,13 @@ mod tests {
         let back = parse_matchmove(&text, p().as_path()).unwrap();
         assert_eq!(back.fps, m.fps);
         assert_eq!(back.rig, m.rig);
-        assert_eq!(back.track.frames, m.track.frames);
+        assert_eq!(back.reference_camera, m.reference_camera);
+        for (a, b) in back.track.frames.values().zip(m.track.frames.values()) {
+            // serde_json's default float parsing may land one ulp off the shortest form.
+            assert!((a.pose.matrix() - b.pose.matrix()).norm() < 1e-15);
+            assert_eq!((a.jaw, &a.weights), (b.jaw, &b.weights));
+            assert_eq!((a.occluded, a.fast_turn, a.relit), (b.occluded, b.fast_turn, b.relit));
+        }
     }
 
     #[test]

@@ -58,6 +58,27 @@ fn tight() -> SolverOptions {
     }
 }
 
+/// One block of two scalars and one residual block of two residuals `f`.
+fn two_residuals(
+    start: &[f64; 2],
+    f: impl Fn(&[f64], &mut [f64], Option<&mut [f64]>) + Send + Sync + 'static,
+) -> (Problem, ParameterBlockId) {
+    let mut p = Problem::new();
+    let x = p.add_parameter_block(start);
+    let cost = Fn2 {
+        m: 2,
+        sizes: vec![2],
+        f,
+    };
+    p.add_residual_block(cost, Loss::Trivial, &[x]).unwrap();
+    (p, x)
+}
+
+/// Rosenbrock's function as residuals (10 (x₂ − x₁²), 1 − x₁), minimum at (1, 1).
+fn rosenbrock_problem(start: &[f64; 2]) -> (Problem, ParameterBlockId) {
+    two_residuals(start, rosenbrock())
+}
+
 fn rosenbrock() -> impl Fn(&[f64], &mut [f64], Option<&mut [f64]>) + Send + Sync {
     |x: &[f64], r: &mut [f64], j: Option<&mut [f64]>| {
         r[0] = 10.0 * (x[1] - x[0] * x[0]);
@@ -136,18 +157,7 @@ fn powell_function_reaches_its_singular_minimum() {
 fn rosenbrock_from_the_classic_start() {
     for dogleg_type in [DoglegType::Traditional, DoglegType::Subspace] {
         for (jacobi_scaling, monotone_scaling) in [(true, false), (false, false), (true, true)] {
-            let mut p = Problem::new();
-            let x = p.add_parameter_block(&[-1.2, 1.0]);
-            p.add_residual_block(
-                Fn2 {
-                    m: 2,
-                    sizes: vec![2],
-                    f: rosenbrock(),
-                },
-                Loss::Trivial,
-                &[x],
-            )
-            .unwrap();
+            let (mut p, x) = rosenbrock_problem(&[-1.2, 1.0]);
             let s = p
                 .solve(&SolverOptions {
                     dogleg_type,
@@ -179,18 +189,7 @@ fn rosenbrock_from_the_classic_start() {
 fn nonmonotonic_steps_reach_rosenbrocks_minimum_and_return_the_best_point() {
     for dogleg_type in [DoglegType::Traditional, DoglegType::Subspace] {
         for start in [[-1.2, 1.0], [3.0, -2.0], [-20.0, 30.0]] {
-            let mut p = Problem::new();
-            let x = p.add_parameter_block(&start);
-            p.add_residual_block(
-                Fn2 {
-                    m: 2,
-                    sizes: vec![2],
-                    f: rosenbrock(),
-                },
-                Loss::Trivial,
-                &[x],
-            )
-            .unwrap();
+            let (mut p, x) = rosenbrock_problem(&start);
             let s = p
                 .solve(&SolverOptions {
                     dogleg_type,
@@ -236,18 +235,7 @@ fn freudenstein_roth_reaches_a_stationary_point() {
         ([0.5, -2.0], [11.412779, -0.896805], 24.492126),
         ([6.0, 3.0], [5.0, 4.0], 0.0),
     ] {
-        let mut p = Problem::new();
-        let x = p.add_parameter_block(&start);
-        p.add_residual_block(
-            Fn2 {
-                m: 2,
-                sizes: vec![2],
-                f,
-            },
-            Loss::Trivial,
-            &[x],
-        )
-        .unwrap();
+        let (mut p, x) = two_residuals(&start, f);
         let s = p.solve(&tight()).unwrap();
         let v = p.parameters(x);
         assert!(
@@ -357,22 +345,11 @@ fn bounds_hold_and_satisfy_kkt() {
     }
 
     // Rosenbrock with x₁ ≤ 0.5: the minimum on the bound is (0.5, 0.25).
-    let mut p = Problem::new();
-    let x = p.add_parameter_block(&[-1.2, 1.0]);
+    let (mut p, x) = rosenbrock_problem(&[-1.2, 1.0]);
     p.set_bounds(
         x,
         &[f64::NEG_INFINITY, f64::NEG_INFINITY],
         &[0.5, f64::INFINITY],
-    )
-    .unwrap();
-    p.add_residual_block(
-        Fn2 {
-            m: 2,
-            sizes: vec![2],
-            f: rosenbrock(),
-        },
-        Loss::Trivial,
-        &[x],
     )
     .unwrap();
     let s = p.solve(&tight()).unwrap();
@@ -590,18 +567,7 @@ fn rank_deficient_problems_converge() {
 
 #[test]
 fn iteration_cap_and_report() {
-    let mut p = Problem::new();
-    let x = p.add_parameter_block(&[-1.2, 1.0]);
-    p.add_residual_block(
-        Fn2 {
-            m: 2,
-            sizes: vec![2],
-            f: rosenbrock(),
-        },
-        Loss::Trivial,
-        &[x],
-    )
-    .unwrap();
+    let (mut p, _) = rosenbrock_problem(&[-1.2, 1.0]);
     let s = p
         .solve(&SolverOptions {
             max_iterations: 2,

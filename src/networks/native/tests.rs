@@ -348,18 +348,71 @@ fn jvp_matches_f64_central_differences() {
     assert_eq!(j.tangents[2].shape, vec![p, 36, 4]);
 }
 
-/// The AVX-512 kernels (where the CPU has them) against the portable ones, forward and JVP,
-/// with max-pool ties (a quantised input) and a tangent count that leaves a partial group.
+/// Both kernel sets against an independent path on every CPU: the portable kernels (and the
+/// AVX-512 ones where the CPU has them) against the f64 interpreter, forward and the JVP on a
+/// smooth input (f64 central differences). Where both kernel sets run, also against each other,
+/// forward and JVP, with max-pool ties (a quantised input, where central differences are
+/// undefined) and a tangent count that leaves a partial group.
 #[test]
 fn fast_and_portable_kernels_agree() {
     let dir = tmpdir("kernels");
     let path = block_graph(dir.path());
-    let fast = NativeNetwork::load(&path).unwrap();
+    let reference = ReferenceGraph::load(&path).unwrap();
     let portable = NativeNetwork::load(&path).unwrap().with_portable_kernels();
+    let fast = kernels::fast_kernels(true).then(|| NativeNetwork::load(&path).unwrap());
     let p = 7;
-    let t = Tensor::new(vec![p, 12, 10, 3], values(p * N, 21, 1.0)).unwrap();
+    let t = values(p * N, 21, 1.0);
+    let tangents = Tensor::new(vec![p, 12, 10, 3], t.clone()).unwrap();
+    let smooth = values(N, 20, 1.0);
+    let x = Tensor::new(SHAPE.to_vec(), smooth.clone()).unwrap();
+    let f64_run = |x: &[f32], dir: Option<(&[f32], f64)>| {
+        let xs = x.iter().enumerate().map(|(i, &a)| match dir {
+            Some((d, h)) => a as f64 + h * d[i] as f64,
+            None => a as f64,
+        });
+        let xs = ArrayD::from_shape_vec(IxDyn(&SHAPE), xs.collect()).unwrap();
+        reference.run(xs.view()).unwrap()
+    };
+    let want = f64_run(&smooth, None);
+    let h = 1e-7;
+    for (name, net) in
+        std::iter::once(("portable", &portable)).chain(fast.iter().map(|f| ("avx-512", f)))
+    {
+        for (g, w) in net.forward(&x).unwrap().iter().zip(&want) {
+            let w: Vec<f64> = w.iter().copied().collect();
+            let e = rel_err(&g.data, &w);
+            assert!(
+                e < 1e-5,
+                "{name}: forward against f64, relative error {e:.3e}"
+            );
+        }
+        let j = net.jvp(&x, &tangents).unwrap();
+        for k in 0..p {
+            let d = &t[k * N..(k + 1) * N];
+            let (plus, minus) = (
+                f64_run(&smooth, Some((d, h))),
+                f64_run(&smooth, Some((d, -h))),
+            );
+            for (i, (a, b)) in plus.iter().zip(&minus).enumerate() {
+                let cd: Vec<f64> = a
+                    .iter()
+                    .zip(b.iter())
+                    .map(|(a, b)| (a - b) / (2.0 * h))
+                    .collect();
+                let e = rel_err(j.tangents[i].batch_entry(k), &cd);
+                assert!(
+                    e < 1e-5,
+                    "{name}: tangent {k}, output {i} against f64, relative error {e:.3e}"
+                );
+            }
+        }
+    }
+    let Some(fast) = fast else {
+        eprintln!("no AVX-512 on this CPU: the portable kernels were checked against f64 only");
+        return;
+    };
     for (tag, x) in [
-        ("smooth", values(N, 20, 1.0)),
+        ("smooth", smooth.clone()),
         (
             "ties",
             values(N, 22, 1.0)
@@ -375,7 +428,10 @@ fn fast_and_portable_kernels_agree() {
             let e = rel_err(&g.data, &w);
             assert!(e < 1e-5, "{tag}: forward, relative error {e:.3e}");
         }
-        let (a, b) = (fast.jvp(&x, &t).unwrap(), portable.jvp(&x, &t).unwrap());
+        let (a, b) = (
+            fast.jvp(&x, &tangents).unwrap(),
+            portable.jvp(&x, &tangents).unwrap(),
+        );
         assert_eq!(
             a.outputs,
             fast.forward(&x).unwrap(),
