@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Chumpy's dogleg on the NIST problems. Makes a venv with the pinned versions that work on
-# Python 3.11 (see /work/shared/FACTS.md), then prints JSON (or writes it to $2).
+# Chumpy's dogleg on the NIST problems. Makes a venv with the versions pinned below, which
+# install and import on Debian 12's Python 3.11 (the original `chumpy` package does not), then
+# prints JSON (or writes it to $2).
 # Usage: benchmarks/chumpy/run.sh [NIST_DIR] [OUT.json]
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)

@@ -4,6 +4,9 @@
 //!
 //! Every convention (frames, units, pixel centre, rotation parametrisation) is stated once in
 //! `docs/conventions.md`; the code names the convention it follows.
+//!
+//! Not for: images (plates and undistortion are `facesolve-cameras`), a shoot's set of cameras,
+//! or calibrating cameras from target images (mrcal does that; this crate reads its results).
 
 pub mod camera;
 pub mod error;

@@ -2,6 +2,9 @@
 //! undistorting them to the pinhole cameras the renderer uses (docs/conventions.md,
 //! "Undistortion"), plus the calibration checks behind `facesolve calib` (field of view,
 //! distortion maps, projection differences, stereo rectification).
+//!
+//! Not for: lens models and camera files (`facesolve-calib`), rendering, or anything that needs
+//! the rig or the networks; the solver reads its shoots through here, so it stays below them.
 
 pub mod camera_set;
 pub mod example_rig;

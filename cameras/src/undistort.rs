@@ -1,6 +1,9 @@
 //! Undistortion of plates and pixels to an ideal pinhole camera (docs/conventions.md, section
 //! "Undistortion"). OPENCV4/5/8/12 plates go through OpenCV's `initUndistortRectifyMap` and
 //! `remap`; the other lens models get their remap tables from calib's own projection.
+//!
+//! Over 700 lines because its unit tests live here (they use the private helpers); the code
+//! is one stage and under 700 lines on its own.
 
 use facesolve_calib::{CameraModel, LensModel, PinholeCamera};
 use nalgebra::{Vector2, Vector3};

@@ -2,6 +2,9 @@
 //! projection difference between two calibrations of one camera (after fitting the rotation
 //! the intrinsics imply, as `mrcal.projection_diff` does), and a stereo pair's geometry with a
 //! rectification check. Heat maps are written as PNGs with a colour bar and labelled ticks.
+//!
+//! Over 700 lines because its unit tests live here (they use the private helpers); the code is
+//! the four checks and the heat-map drawing they share, about 700 lines on its own.
 
 use std::path::Path;
 

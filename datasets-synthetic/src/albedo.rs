@@ -10,6 +10,9 @@
 //! Building runs the networks, so the texture is cached under the asset cache with the SHA-256 of
 //! its inputs (photo, models, mesh, builder version); shoots reuse it. UV and texel conventions:
 //! docs/conventions.md, "Rendering" and "Synthetic shoots".
+//!
+//! Over 700 lines because its unit tests live here (they use the private helpers); the code
+//! is one stage and under 700 lines on its own.
 
 // Colour channels are fixed 3-loops indexing several arrays in lockstep.
 #![allow(clippy::needless_range_loop)]

@@ -40,7 +40,8 @@ impl Jvp {
 /// A linearised model (`*_jvp.onnx` from `convert/linearize_onnx.py`): inputs `image` [1,...]
 /// and `tangents` [P,...]; outputs N(x) and `d_<output>` [P,...]. Decluttered once with P
 /// symbolic; each P gets its own optimised plan, built on first use and cached, because tract
-/// runs a concrete P 3-4x faster than a symbolic one (FACTS.md).
+/// runs a concrete P 3-4x faster than a symbolic one (measured on FaceMesh's JVP when the
+/// engine was written).
 pub struct JvpModel {
     name: String,
     decluttered: TypedModel,
@@ -223,7 +224,8 @@ impl std::fmt::Display for JvpCheck {
 }
 
 /// Central-difference step for the f64 oracle, relative to a tangent of max-norm 1: the
-/// networks' kinks lie within 1e-4 of many activations (FACTS.md), so larger steps straddle them.
+/// networks' kinks lie within 1e-4 of many activations (seen on FaceMesh at the astronaut crop),
+/// so larger steps straddle them.
 pub const CHECK_STEP: f64 = 1e-7;
 
 /// Deterministic test directions for an image of `shape` [1,H,W,C]: smooth cosine fields

@@ -2,7 +2,7 @@
 //! PRelu, Relu, Clip, Add, Mul, MaxPool, Pad, Transpose, Reshape, Concat, Identity). It shares no code
 //! with tract or with the linearisation, so it serves as the test oracle for the JVPs: f64
 //! central differences at h = 1e-7 are exact to ~1e-7 on these piecewise-linear networks, where
-//! f32 differences are percent-level wrong (FACTS.md). Straightforward loops, not fast.
+//! f32 differences are percent-level wrong (as seen on FaceMesh). Straightforward loops, not fast.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
