@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# Installs, with apt-get, the Debian packages the build and tests need, if any are missing.
+# Installs, with apt-get, the Debian packages the build and tests need, if any are missing:
+# OpenCV and clang for the opencv crate's bindings, mrcal (the calibration peer and fixtures),
+# ImageMagick (an independent EXR/PNG reader in the tests), python3-venv for the model
+# converter's venv, and npm, which scripts/fetch-assets.sh uses to fetch the canonical face mesh.
 set -euo pipefail
-packages=(libopencv-dev clang libclang-dev pkg-config python3-mrcal libmrcal-dev imagemagick libmagickcore-6.q16-6-extra)
+packages=(libopencv-dev clang libclang-dev pkg-config python3-mrcal libmrcal-dev imagemagick libmagickcore-6.q16-6-extra python3-venv npm)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
