@@ -23,11 +23,7 @@ where
 }
 
 /// Runs `facesolve ARGS`: whether it succeeded, its stdout and its stderr.
-pub fn facesolve<I, S>(args: I) -> (bool, String, String)
-where
-    I: IntoIterator<Item = S>,
-    S: AsRef<OsStr>,
-{
+pub fn facesolve(args: &[&str]) -> (bool, String, String) {
     let out = output(args);
     (
         out.status.success(),
