@@ -18,6 +18,7 @@ pub mod energies;
 pub mod logging;
 pub mod mesh;
 pub mod networks;
+pub mod pipeline;
 pub mod preview;
 pub mod progress;
 pub mod render;

@@ -553,12 +553,8 @@ mod tests {
         assert_eq!(back.fps, m.fps);
         assert_eq!(back.rig, m.rig);
         assert_eq!(back.reference_camera, m.reference_camera);
-        for (a, b) in back.track.frames.values().zip(m.track.frames.values()) {
-            // serde_json's default float parsing may land one ulp off the shortest form.
-            assert!((a.pose.matrix() - b.pose.matrix()).norm() < 1e-15);
-            assert_eq!((a.jaw, &a.weights), (b.jaw, &b.weights));
-            assert_eq!((a.occluded, a.fast_turn, a.relit), (b.occluded, b.fast_turn, b.relit));
-        }
+        // Bit for bit: shortest round-trip numbers, read with serde_json's float_roundtrip.
+        assert_eq!(back.track.frames, m.track.frames);
     }
 
     #[test]
