@@ -2,18 +2,17 @@
 //! photo-textured actor): accuracy against the ground truth through `facesolve report`, the
 //! run's files, kill -9 and resume, disjoint chunks of one run, and bad input. Needs the fetched assets (scripts/fetch-assets.sh).
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
 fn facesolve(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facesolve"))
-        .args(args)
-        .output()
-        .expect("run facesolve")
+    common::output(args)
 }
 
 fn ok(args: &[&str]) -> String {
@@ -197,7 +196,7 @@ fn kill_dash_nine_then_resume_equals_an_uninterrupted_run() {
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let broken = tmp("broken");
     let args = mono_args(&broken);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_facesolve"))
+    let mut child = common::command()
         .args(&args)
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -245,10 +244,7 @@ fn disjoint_chunks_of_one_run_then_merge() {
     let spawn = |range: &str| {
         let mut a = base.clone();
         a.extend(["--frames".into(), range.into()]);
-        Command::new(env!("CARGO_BIN_EXE_facesolve"))
-            .args(&a)
-            .output()
-            .unwrap()
+        common::command().args(&a).output().unwrap()
     };
     let (a, b) = std::thread::scope(|s| {
         let a = s.spawn(|| spawn("1-2"));

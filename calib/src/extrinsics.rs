@@ -70,6 +70,26 @@ impl RigidTransform {
         rt
     }
 
+    /// The `rt_cam_ref` of a camera at `centre` (reference frame) whose optical axis points at
+    /// `target`, image rows level: camera x is `+y_ref × z`, camera y is `z × x`, so with the
+    /// reference frame's +y pointing down the image's down is as close to it as the axis allows.
+    /// Undefined when the axis is parallel to y.
+    pub fn look_at(centre: &Vector3<f64>, target: &Vector3<f64>) -> Self {
+        let z = (target - centre).normalize();
+        let x = Vector3::y().cross(&z).normalize();
+        let y = z.cross(&x);
+        // Rows x, y, z: the reference-to-camera rotation.
+        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+            x.transpose(),
+            y.transpose(),
+            z.transpose(),
+        ]));
+        Self {
+            rotation,
+            translation: -(rotation * centre),
+        }
+    }
+
     pub fn apply(&self, x: &Vector3<f64>) -> Vector3<f64> {
         self.rotation * x + self.translation
     }
@@ -145,6 +165,18 @@ fn rodrigues_from_rotation(m: &Matrix3<f64>) -> Vector3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn look_at_puts_the_target_on_the_optical_axis_with_rows_level() {
+        let (centre, target) = (Vector3::new(0.15, -0.02, 0.0), Vector3::new(0.0, 0.0, 0.6));
+        let t = RigidTransform::look_at(&centre, &target);
+        assert!(t.apply(&centre).norm() < 1e-15);
+        let on_axis = t.apply(&target);
+        assert!(on_axis.x.abs() < 1e-15 && on_axis.y.abs() < 1e-15 && on_axis.z > 0.0);
+        // Camera x is perpendicular to the reference +y: image rows stay level.
+        assert!(t.matrix().row(0)[1].abs() < 1e-15);
+        assert!((t.matrix().determinant() - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn rt_round_trip_and_inverse() {

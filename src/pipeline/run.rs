@@ -188,6 +188,7 @@ pub fn track_of(
                     weights: with_expression.then(|| p.weights.clone()),
                     occluded: None,
                     fast_turn: None,
+                    relit: None,
                 },
             ))
         })
