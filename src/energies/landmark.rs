@@ -13,6 +13,10 @@
 //! operations the plate went through). Where the crop's pixels are the plate's the two agree
 //! (2.6e-3 px); on a downsampling crop they differ by the resampling's blur (median 0.38 px):
 //! test `crop_camera_path_equals_full_frame_path`, numbers in docs/energies.md.
+//!
+//! Over 700 lines because its unit tests (a stand-in network with a closed-form JVP, Jacobian
+//! checks of every block kind) live here and use the private helpers; the block itself is
+//! about 650 lines.
 
 use std::sync::Arc;
 

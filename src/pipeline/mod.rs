@@ -11,6 +11,10 @@
 //! - [`stages`]: the per-frame schedule of Dogleg problems;
 //! - [`overlay`]: render-over-plate pictures with landmark correspondences;
 //! - [`run`]: the run directory's files, written atomically, resumable.
+//!
+//! Over 700 lines because the orchestration (request, context, appearance frame, chunk loop,
+//! assembly of the tracks and `run.json`) reads top to bottom in one place; each step it calls
+//! has its own file.
 
 pub mod appearance;
 pub mod cache;
