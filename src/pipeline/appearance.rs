@@ -79,7 +79,7 @@ impl FittedAppearance {
     pub fn for_camera(&self, c: usize, base: &Appearance) -> Appearance {
         Appearance {
             albedo: Albedo::Texture(self.texture.clone()),
-            lighting: self.lighting[c].clone(),
+            lighting: self.lighting[c],
             background: base.background,
             options: base.options,
         }
@@ -306,7 +306,7 @@ pub fn fit_appearance(
         .map_err(|e| PipelineError::Invalid(e.to_string()))?;
     let a0 = bake_texture(rig, options.texture_size)?;
     let mut texture = a0.clone();
-    let mut lighting = vec![initial_lighting.clone(); views.len()];
+    let mut lighting = vec![*initial_lighting; views.len()];
     let targets: Vec<RgbImage> = views.iter().map(|v| plate_rgb(v.plate)).collect();
     let backgrounds: Vec<Background> = targets.iter().cloned().map(Background::Image).collect();
     let renderers: Vec<Renderer> = views
@@ -344,8 +344,8 @@ pub fn fit_appearance(
     };
     let rms_of = |tex: &Texture, light: &[ShLighting]| -> Result<f64, PipelineError> {
         let (mut sq, mut n) = (0.0, 0);
-        for c in 0..views.len() {
-            let (r, _) = render(c, tex, &light[c]).map_err(render_err)?;
+        for (c, l) in light.iter().enumerate() {
+            let (r, _) = render(c, tex, l).map_err(render_err)?;
             let (_, s, k) = residual(c, &r);
             sq += s;
             n += k;

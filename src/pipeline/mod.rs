@@ -475,12 +475,15 @@ fn load_context(
     })
 }
 
+/// Cameras without an observation at a frame, with the reason.
+type CameraFailures = Vec<(String, String)>;
+
 /// The views of one frame (cameras with an observation) and the cameras without one.
 fn frame_views(
     ctx: &Context,
     frame: i64,
     appearances: &[Arc<Appearance>],
-) -> Result<(Vec<FrameView>, Vec<(String, String)>), PipelineError> {
+) -> Result<(Vec<FrameView>, CameraFailures), PipelineError> {
     let mut views = Vec::new();
     let mut failures = Vec::new();
     for (c, cam) in ctx.cameras.iter().enumerate() {
