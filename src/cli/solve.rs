@@ -52,6 +52,9 @@ pub struct SolveArgs {
     /// Scale every stage's iteration cap (docs/pipeline.md's table).
     #[arg(long)]
     iteration_scale: Option<f64>,
+    /// The Dogleg's initial trust-region radius (Jacobi-scaled units).
+    #[arg(long)]
+    trust_radius: Option<f64>,
 }
 
 fn parse_range(s: &str) -> Result<(i64, i64), String> {
@@ -97,6 +100,12 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             bail!("--iteration-scale must be positive, not {k}");
         }
         settings.stages.iteration_scale = k;
+    }
+    if let Some(r) = args.trust_radius {
+        if !(r > 0.0 && r.is_finite()) {
+            bail!("--trust-radius must be positive, not {r}");
+        }
+        settings.stages.initial_trust_radius = r;
     }
     if args.crop_jitter == 0 {
         bail!("--crop-jitter must be at least 1");

@@ -90,6 +90,8 @@ pub struct StageSettings {
     pub function_tolerance: f64,
     /// Every stage's iteration cap times this (at least one iteration).
     pub iteration_scale: f64,
+    /// The Dogleg's initial trust-region radius, in Jacobi-scaled units.
+    pub initial_trust_radius: f64,
 }
 
 impl Default for StageSettings {
@@ -101,6 +103,7 @@ impl Default for StageSettings {
             prior_translation_m: 1e-3,
             function_tolerance: 1e-4,
             iteration_scale: 1.0,
+            initial_trust_radius: 1.0,
         }
     }
 }
@@ -381,7 +384,7 @@ impl FrameSolver {
                     .max(1),
                 function_tolerance: self.settings.function_tolerance,
                 // In Jacobi-scaled units; the default wastes the first steps shrinking it.
-                initial_trust_region_radius: 1.0,
+                initial_trust_region_radius: self.settings.initial_trust_radius,
                 ..Default::default()
             })
             .map_err(|e| PipelineError::Invalid(format!("stage {}: {e}", stage.name)))?;
