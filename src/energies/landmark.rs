@@ -362,15 +362,7 @@ impl LandmarkBlock {
                 plate.width, plate.height, plate.channels, self.camera.width, self.camera.height
             )));
         }
-        let full = crate::render::RgbImage {
-            width: plate.width,
-            height: plate.height,
-            pixels: plate
-                .data
-                .chunks_exact(3)
-                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
-                .collect(),
-        };
+        let full = crate::render::RgbImage::from_linear(plate);
         let size = self.network.input_size();
         let crops = self
             .observation

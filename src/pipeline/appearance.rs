@@ -278,18 +278,6 @@ pub struct AppearanceView<'a> {
     pub plate: &'a LinearImage,
 }
 
-fn plate_rgb(plate: &LinearImage) -> RgbImage {
-    RgbImage {
-        width: plate.width,
-        height: plate.height,
-        pixels: plate
-            .data
-            .chunks_exact(3)
-            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
-            .collect(),
-    }
-}
-
 /// Fits the texture and per-camera lighting at `params` (the frame's solved pose).
 pub fn fit_appearance(
     rig: &Rig,
@@ -307,7 +295,10 @@ pub fn fit_appearance(
     let a0 = bake_texture(rig, options.texture_size)?;
     let mut texture = a0.clone();
     let mut lighting = vec![*initial_lighting; views.len()];
-    let targets: Vec<RgbImage> = views.iter().map(|v| plate_rgb(v.plate)).collect();
+    let targets: Vec<RgbImage> = views
+        .iter()
+        .map(|v| RgbImage::from_linear(v.plate))
+        .collect();
     let backgrounds: Vec<Background> = targets.iter().cloned().map(Background::Image).collect();
     let renderers: Vec<Renderer> = views
         .iter()

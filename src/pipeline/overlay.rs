@@ -19,15 +19,7 @@ pub fn write_overlay(
 ) -> Result<(), PipelineError> {
     let invalid = |e: String| PipelineError::Invalid(format!("overlay {}: {e}", path.display()));
     let plate = &view.plate;
-    let background = Background::Image(crate::render::RgbImage {
-        width: plate.width,
-        height: plate.height,
-        pixels: plate
-            .data
-            .chunks_exact(3)
-            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
-            .collect(),
-    });
+    let background = Background::Image(crate::render::RgbImage::from_linear(plate));
     let mesh = solver
         .rig
         .evaluate(params)

@@ -254,6 +254,29 @@ impl FrameSolver {
         Ok((params, records))
     }
 
+    /// One view's landmark block: composited over its plate, each landmark robustified.
+    fn landmark_block(
+        &self,
+        v: &FrameView,
+        weights: &crate::energies::LandmarkWeights,
+        blocks: &RigBlocks,
+        params: &RigParams,
+    ) -> Result<LandmarkBlock, PipelineError> {
+        Ok(LandmarkBlock::new(
+            self.rig.clone(),
+            self.topology.clone(),
+            v.appearance.clone(),
+            self.network.clone(),
+            v.pinhole,
+            v.observation.clone(),
+            weights,
+            blocks.clone(),
+            params.clone(),
+        )?
+        .with_plate_background(&v.plate)?
+        .with_landmark_loss(Loss::Huber(self.settings.huber_px)))
+    }
+
     /// The robust landmark cost of `params` under `stage`'s weights, summed over the views
     /// (no derivatives): to pick the better of two starts.
     pub fn cost(
@@ -270,19 +293,7 @@ impl FrameSolver {
         let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
         let mut total = 0.0;
         for v in views {
-            let block = LandmarkBlock::new(
-                self.rig.clone(),
-                self.topology.clone(),
-                v.appearance.clone(),
-                self.network.clone(),
-                v.pinhole,
-                v.observation.clone(),
-                &weights,
-                blocks.clone(),
-                params.clone(),
-            )?
-            .with_plate_background(&v.plate)?
-            .with_landmark_loss(Loss::Huber(self.settings.huber_px));
+            let block = self.landmark_block(v, &weights, &blocks, params)?;
             let eval = block.evaluate_full(&refs, &[false])?;
             total += 0.5 * eval.residuals.iter().map(|r| r * r).sum::<f64>();
         }
@@ -327,20 +338,9 @@ impl FrameSolver {
             .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight);
         let times = Arc::new(EvalTimes::default());
         for v in views {
-            let mut block = LandmarkBlock::new(
-                self.rig.clone(),
-                self.topology.clone(),
-                v.appearance.clone(),
-                self.network.clone(),
-                v.pinhole,
-                v.observation.clone(),
-                &weights,
-                blocks.clone(),
-                params.clone(),
-            )?
-            .with_plate_background(&v.plate)?
-            .with_landmark_loss(Loss::Huber(self.settings.huber_px))
-            .with_times(times.clone());
+            let mut block = self
+                .landmark_block(v, &weights, &blocks, params)?
+                .with_times(times.clone());
             if stage.edge_weight > 0.0 {
                 block = block.with_edges(&self.groups.edges, stage.edge_weight);
             }

@@ -66,6 +66,20 @@ pub struct RgbImage {
 }
 
 impl RgbImage {
+    /// A linear-light RGB plate (`channels == 3`, checked by the caller) as a render image,
+    /// e.g. the background a render is composited over.
+    pub fn from_linear(plate: &facesolve_cameras::LinearImage) -> Self {
+        Self {
+            width: plate.width,
+            height: plate.height,
+            pixels: plate
+                .data
+                .chunks_exact(3)
+                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+                .collect(),
+        }
+    }
+
     pub fn filled(width: u32, height: u32, colour: [f64; 3]) -> Self {
         Self {
             width,
