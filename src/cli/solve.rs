@@ -55,6 +55,16 @@ pub struct SolveArgs {
     /// The Dogleg's initial trust-region radius (Jacobi-scaled units).
     #[arg(long)]
     trust_radius: Option<f64>,
+    /// Leave out the photometric stage (head and jaw from the pixels once the appearance is
+    /// fitted): landmarks only, as in the paper.
+    #[arg(long)]
+    no_photometric: bool,
+    /// Near-neutral frames the appearance is fitted on together.
+    #[arg(long)]
+    appearance_frames: Option<usize>,
+    /// Linear-light colour difference worth one unit of photometric residual.
+    #[arg(long)]
+    photometric_sigma: Option<f64>,
 }
 
 fn parse_range(s: &str) -> Result<(i64, i64), String> {
@@ -106,6 +116,19 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
             bail!("--trust-radius must be positive, not {r}");
         }
         settings.stages.initial_trust_radius = r;
+    }
+    settings.stages.photometric = !args.no_photometric;
+    if let Some(n) = args.appearance_frames {
+        if n == 0 {
+            bail!("--appearance-frames must be at least 1");
+        }
+        settings.appearance.frames = n;
+    }
+    if let Some(s) = args.photometric_sigma {
+        if !(s > 0.0 && s.is_finite()) {
+            bail!("--photometric-sigma must be positive, not {s}");
+        }
+        settings.stages.photometric_sigma = s;
     }
     if args.crop_jitter == 0 {
         bail!("--crop-jitter must be at least 1");

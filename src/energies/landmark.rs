@@ -93,6 +93,10 @@ impl EvalTimes {
     pub fn network_seconds(&self) -> f64 {
         self.network_ns.load(std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9
     }
+    /// Adds the time since `since` to the render counter.
+    pub(crate) fn add_render(&self, since: std::time::Instant) {
+        Self::add(&self.render_ns, since);
+    }
     fn add(counter: &std::sync::atomic::AtomicU64, since: std::time::Instant) {
         counter.fetch_add(
             since.elapsed().as_nanos() as u64,
@@ -288,35 +292,6 @@ impl LandmarkBlock {
                 rig.triangles().len()
             )));
         }
-        if base.weights.len() != rig.blendshapes().len() {
-            return Err(invalid(format!(
-                "base parameters hold {} blendshape weights, the rig has {}",
-                base.weights.len(),
-                rig.blendshapes().len()
-            )));
-        }
-        let mut seen = std::collections::HashSet::new();
-        for b in &blocks.0 {
-            if b.size() == 0 {
-                return Err(invalid("an empty parameter block".into()));
-            }
-            for id in b.params() {
-                if let ParamId::Blendshape(k) = id
-                    && k >= rig.blendshapes().len()
-                {
-                    return Err(invalid(format!(
-                        "blendshape {k} asked for, the rig has {}",
-                        rig.blendshapes().len()
-                    )));
-                }
-                if !seen.insert(id) {
-                    return Err(invalid(format!(
-                        "parameter {} is in two blocks",
-                        id.name(rig.blendshape_names())
-                    )));
-                }
-            }
-        }
         if observation.crops.is_empty() {
             return Err(invalid("the observation has no crop".into()));
         }
@@ -325,7 +300,7 @@ impl LandmarkBlock {
             crop_camera(&camera, &window(c, network.input_size()))
                 .map_err(|e| invalid(e.to_string()))?;
         }
-        let sizes = blocks.0.iter().map(RigBlock::size).collect();
+        let sizes = check_blocks(&rig, &blocks, &base).map_err(invalid)?;
         Ok(Self {
             rig,
             topology,
@@ -698,6 +673,45 @@ impl LandmarkBlock {
     }
 }
 
+/// The blocks' sizes, or why `blocks` and `base` do not fit `rig`: an empty block, an unknown
+/// blendshape, a parameter in two blocks, or base weights of the wrong count.
+pub(crate) fn check_blocks(
+    rig: &Rig,
+    blocks: &RigBlocks,
+    base: &RigParams,
+) -> Result<Vec<usize>, String> {
+    if base.weights.len() != rig.blendshapes().len() {
+        return Err(format!(
+            "base parameters hold {} blendshape weights, the rig has {}",
+            base.weights.len(),
+            rig.blendshapes().len()
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for b in &blocks.0 {
+        if b.size() == 0 {
+            return Err("an empty parameter block".into());
+        }
+        for id in b.params() {
+            if let ParamId::Blendshape(k) = id
+                && k >= rig.blendshapes().len()
+            {
+                return Err(format!(
+                    "blendshape {k} asked for, the rig has {}",
+                    rig.blendshapes().len()
+                ));
+            }
+            if !seen.insert(id) {
+                return Err(format!(
+                    "parameter {} is in two blocks",
+                    id.name(rig.blendshape_names())
+                ));
+            }
+        }
+    }
+    Ok(blocks.0.iter().map(RigBlock::size).collect())
+}
+
 /// A crop as a render window at the network's resolution (the same map, docs/conventions.md
 /// "Crop windows").
 fn window(crop: &FaceCrop, size: usize) -> CropWindow {
@@ -734,7 +748,10 @@ pub(crate) fn robust_pair(loss: &Loss, r: [f64; 2]) -> ([f64; 2], [[f64; 2]; 2])
 
 /// Resamples `image` through a crop window (bilinear, clamped at the border): the plate as the
 /// crop camera sees it.
-fn resample_window(image: &crate::render::RgbImage, w: &CropWindow) -> crate::render::RgbImage {
+pub(crate) fn resample_window(
+    image: &crate::render::RgbImage,
+    w: &CropWindow,
+) -> crate::render::RgbImage {
     let n = w.resolution;
     let (iw, ih) = (image.width as i64, image.height as i64);
     let at = |x: i64, y: i64| image.pixels[(y.clamp(0, ih - 1) * iw + x.clamp(0, iw - 1)) as usize];

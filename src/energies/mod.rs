@@ -10,6 +10,9 @@
 //! - [`landmark`]: [`LandmarkBlock`], one residual block per (camera, frame):
 //!   `r = N(F(p)) - N(F*)` in plate pixels, Jacobian by the network's JVP of the render's
 //!   tangent images, implementing [`crate::solver::CostFunction`].
+//! - [`photometric`]: [`PhotometricBlock`], `r = (F(p) - I) / sigma` per pixel over a window
+//!   around the face, with the fitted appearance: the refinement once the render looks like
+//!   the plate.
 //!
 //! Units, sign and weights: docs/conventions.md, section "Landmark residuals". Measurements:
 //! docs/energies.md.
@@ -66,6 +69,7 @@
 pub mod encode;
 pub mod landmark;
 pub mod observation;
+pub mod photometric;
 pub mod prior;
 pub mod weights;
 
@@ -76,6 +80,7 @@ pub use landmark::{
 pub use observation::{
     CropJitter, ObserveOptions, PlateObservation, observe_plate, observe_plate_linear,
 };
+pub use photometric::PhotometricBlock;
 pub use prior::PriorBlock;
 pub use weights::{FACEMESH_FACE_OVAL, LandmarkWeights};
 

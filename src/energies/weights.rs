@@ -56,6 +56,11 @@ impl LandmarkWeights {
         Ok(Self(w))
     }
 
+    /// Every weight times `factor` (clamped at 0).
+    pub fn scaled(&self, factor: f64) -> Self {
+        Self(self.0.iter().map(|w| w * factor.max(0.0)).collect())
+    }
+
     pub fn len(&self) -> usize {
         self.0.len()
     }

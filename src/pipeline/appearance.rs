@@ -49,6 +49,9 @@ pub struct AppearanceOptions {
     /// fits the texture at the pose the previous appearance gave, so the pose the procedural
     /// albedo biased is not baked into the texture.
     pub pose_rounds: usize,
+    /// Near-neutral frames fitted together: one texture must explain every camera at every
+    /// one of them, which a pose error at one frame cannot satisfy.
+    pub frames: usize,
 }
 
 impl Default for AppearanceOptions {
@@ -60,6 +63,7 @@ impl Default for AppearanceOptions {
             texture_prior: 0.02,
             lighting_ridge: 1e-3,
             pose_rounds: 4,
+            frames: 3,
         }
     }
 }
@@ -271,30 +275,44 @@ pub fn bake_texture(rig: &Rig, size: u32) -> Result<Texture, PipelineError> {
     Texture::new(size, size, texels).map_err(|e| PipelineError::Invalid(e.to_string()))
 }
 
-/// One camera's data for the fit.
+/// One plate for the fit: a camera at a frame, at that frame's solved parameters.
 pub struct AppearanceView<'a> {
     pub camera: PinholeCamera,
     /// The undistorted, linear plate.
     pub plate: &'a LinearImage,
+    pub params: RigParams,
+    /// Which lighting the view is shaded with: one per camera, shared by its frames (the
+    /// lighting is in the reference frame and the camera does not move).
+    pub lighting: usize,
 }
 
-/// Fits the texture and per-camera lighting at `params` (the frame's solved pose).
+/// Fits the texture and `lightings` lightings to `views` (every camera at one or more
+/// frames): one texture explains every view, so a pose error at one frame shows as a
+/// disagreement with the others instead of being painted into the texture.
 pub fn fit_appearance(
     rig: &Rig,
     topology: &Arc<MeshTopology>,
-    params: &RigParams,
     views: &[AppearanceView],
+    lightings: usize,
     initial_lighting: &ShLighting,
     render_options: RenderOptions,
     options: &AppearanceOptions,
 ) -> Result<FittedAppearance, PipelineError> {
     let render_err = |e: crate::render::RenderError| PipelineError::Invalid(e.to_string());
-    let mesh: TriangleMesh = rig
-        .evaluate(params)
+    if let Some(v) = views.iter().find(|v| v.lighting >= lightings) {
+        return Err(PipelineError::Invalid(format!(
+            "a view asks for lighting {} of {lightings}",
+            v.lighting
+        )));
+    }
+    let meshes: Vec<TriangleMesh> = views
+        .iter()
+        .map(|v| rig.evaluate(&v.params))
+        .collect::<Result<_, _>>()
         .map_err(|e| PipelineError::Invalid(e.to_string()))?;
     let a0 = bake_texture(rig, options.texture_size)?;
     let mut texture = a0.clone();
-    let mut lighting = vec![*initial_lighting; views.len()];
+    let mut lighting = vec![*initial_lighting; lightings];
     let targets: Vec<RgbImage> = views
         .iter()
         .map(|v| RgbImage::from_linear(v.plate))
@@ -304,10 +322,11 @@ pub fn fit_appearance(
         .iter()
         .map(|v| Renderer::new(v.camera, render_options))
         .collect();
+    let light_of = |c: usize| views[c].lighting;
     let render = |c: usize, tex: &Texture, light: &ShLighting| {
         let albedo = Albedo::Texture(tex.clone());
         let scene = Scene {
-            mesh: &mesh,
+            mesh: &meshes[c],
             topology,
             albedo: &albedo,
             lighting: light,
@@ -335,8 +354,8 @@ pub fn fit_appearance(
     };
     let rms_of = |tex: &Texture, light: &[ShLighting]| -> Result<f64, PipelineError> {
         let (mut sq, mut n) = (0.0, 0);
-        for (c, l) in light.iter().enumerate() {
-            let (r, _) = render(c, tex, l).map_err(render_err)?;
+        for c in 0..views.len() {
+            let (r, _) = render(c, tex, &light[light_of(c)]).map_err(render_err)?;
             let (_, s, k) = residual(c, &r);
             sq += s;
             n += k;
@@ -345,14 +364,18 @@ pub fn fit_appearance(
     };
     let rms_before = rms_of(&texture, &lighting)?;
     for _round in 0..options.rounds {
-        // Lighting per camera: the render is linear in the coefficients.
+        // Lighting per camera, over its views: the render is linear in the coefficients.
+        let k = 27;
+        let mut ata = vec![nalgebra::DMatrix::<f64>::zeros(k, k); lightings];
+        let mut atb = vec![nalgebra::DVector::<f64>::zeros(k); lightings];
         for c in 0..views.len() {
-            let (r, albedo) = render(c, &texture, &lighting[c]).map_err(render_err)?;
+            let l = light_of(c);
+            let (r, albedo) = render(c, &texture, &lighting[l]).map_err(render_err)?;
             let scene = Scene {
-                mesh: &mesh,
+                mesh: &meshes[c],
                 topology,
                 albedo: &albedo,
-                lighting: &lighting[c],
+                lighting: &lighting[l],
                 background: &backgrounds[c],
             };
             let tangents = renderers[c]
@@ -377,7 +400,7 @@ pub fn fit_appearance(
                     rows += 1;
                 }
             }
-            let k = tangents.images.len();
+            debug_assert_eq!(tangents.images.len(), k);
             let mut jac = vec![[0.0f64; 3]; rows * k];
             for (a, t) in tangents.images.iter().enumerate() {
                 for (i, v) in t.iter() {
@@ -386,8 +409,6 @@ pub fn fit_appearance(
                     }
                 }
             }
-            let mut ata = nalgebra::DMatrix::<f64>::zeros(k, k);
-            let mut atb = nalgebra::DVector::<f64>::zeros(k);
             for (i, &row) in row_of.iter().enumerate() {
                 if row == usize::MAX {
                     continue;
@@ -399,13 +420,15 @@ pub fn fit_appearance(
                         if ja == 0.0 {
                             continue;
                         }
-                        atb[a] += ja * res[i][ch];
+                        atb[l][a] += ja * res[i][ch];
                         for b in a..k {
-                            ata[(a, b)] += ja * jr[b][ch];
+                            ata[l][(a, b)] += ja * jr[b][ch];
                         }
                     }
                 }
             }
+        }
+        for (l, (mut ata, atb)) in ata.into_iter().zip(atb).enumerate() {
             let scale = (0..k).map(|a| ata[(a, a)]).fold(0.0, f64::max).max(1e-12);
             for a in 0..k {
                 for b in 0..a {
@@ -416,7 +439,7 @@ pub fn fit_appearance(
             if let Some(step) = ata.cholesky().map(|ch| ch.solve(&atb)) {
                 // Tangent order: `sh{j}.{r,g,b}`, j major (ParameterSet).
                 for (idx, d) in step.iter().enumerate() {
-                    lighting[c].coefficients[idx / 3][idx % 3] += d;
+                    lighting[l].coefficients[idx / 3][idx % 3] += d;
                 }
             }
         }
@@ -442,8 +465,9 @@ pub fn fit_appearance(
         .map_err(render_err)?;
         let mut diag = vec![[0.0; 3]; texture.texels.len()];
         for c in 0..views.len() {
-            let (r1, albedo) = render(c, &ones, &lighting[c]).map_err(render_err)?;
-            let (r0, _) = render(c, &zeros, &lighting[c]).map_err(render_err)?;
+            let light = &lighting[light_of(c)];
+            let (r1, albedo) = render(c, &ones, light).map_err(render_err)?;
+            let (r0, _) = render(c, &zeros, light).map_err(render_err)?;
             let j1: Vec<[f64; 3]> = r1
                 .image()
                 .pixels
@@ -452,10 +476,10 @@ pub fn fit_appearance(
                 .map(|(a, b)| [a[0] - b[0], a[1] - b[1], a[2] - b[2]])
                 .collect();
             let scene = Scene {
-                mesh: &mesh,
+                mesh: &meshes[c],
                 topology,
                 albedo: &albedo,
-                lighting: &lighting[c],
+                lighting: light,
                 background: &backgrounds[c],
             };
             let g = renderers[c]
@@ -470,13 +494,14 @@ pub fn fit_appearance(
         for _ in 0..options.texture_steps {
             let mut grad = vec![[0.0; 3]; texture.texels.len()];
             for c in 0..views.len() {
-                let (r, albedo) = render(c, &texture, &lighting[c]).map_err(render_err)?;
+                let light = &lighting[light_of(c)];
+                let (r, albedo) = render(c, &texture, light).map_err(render_err)?;
                 let (res, _, _) = residual(c, &r);
                 let scene = Scene {
-                    mesh: &mesh,
+                    mesh: &meshes[c],
                     topology,
                     albedo: &albedo,
-                    lighting: &lighting[c],
+                    lighting: light,
                     background: &backgrounds[c],
                 };
                 let g = renderers[c]
@@ -512,7 +537,11 @@ pub fn fit_appearance(
 /// little-endian RGB f32, row 0 at the top, and `appearance_texture.png` for viewing).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct AppearanceRecord {
+    /// The first (best) appearance frame.
     pub frame: i64,
+    /// Every frame the appearance was fitted on.
+    #[serde(default)]
+    pub frames: Vec<i64>,
     pub cameras: Vec<String>,
     pub texture_size: u32,
     pub lighting: Vec<Vec<[f64; 3]>>,

@@ -502,12 +502,15 @@ fn frame_views(
     Ok((views, failures))
 }
 
-/// A near-neutral frame: mouth closed and facing the cameras, seen by every camera. Scored on
-/// the plate landmarks (lip gap and nose offset, relative to the eye distance) of up to eight
-/// frames spread over the shoot.
-fn choose_appearance_frame(ctx: &Context) -> Result<i64, PipelineError> {
-    if let Some(f) = ctx.shoot.manifest.solve.appearance_frame {
-        return Ok(f);
+/// Near-neutral frames, best first: mouth closed and facing the cameras, seen by every camera.
+/// Scored on the plate landmarks (lip gap and nose offset, relative to the eye distance) of up
+/// to eight frames spread over the shoot; the manifest's `[solve] appearance_frame` comes first
+/// when it is set.
+fn choose_appearance_frames(ctx: &Context, count: usize) -> Result<Vec<i64>, PipelineError> {
+    let given = ctx.shoot.manifest.solve.appearance_frame;
+    let mut chosen: Vec<i64> = given.into_iter().collect();
+    if chosen.len() >= count {
+        return Ok(chosen);
     }
     let (first, last) = (
         ctx.shoot.manifest.shoot.first_frame,
@@ -515,8 +518,11 @@ fn choose_appearance_frame(ctx: &Context) -> Result<i64, PipelineError> {
     );
     let n = (last - first + 1) as usize;
     let step = n.div_ceil(8).max(1);
-    let mut best: Option<(f64, i64)> = None;
+    let mut scored: Vec<(f64, i64)> = Vec::new();
     for f in (first..=last).step_by(step) {
+        if Some(f) == given {
+            continue;
+        }
         let mut score = 0.0;
         let mut ok = true;
         for c in 0..ctx.cameras.len() {
@@ -531,17 +537,20 @@ fn choose_appearance_frame(ctx: &Context) -> Result<i64, PipelineError> {
                 Err(_) => ok = false,
             }
         }
-        if ok && best.is_none_or(|(s, _)| score < s) {
-            best = Some((score, f));
+        if ok {
+            scored.push((score, f));
         }
     }
-    best.map(|b| b.1).ok_or_else(|| {
-        PipelineError::Invalid(
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    chosen.extend(scored.iter().map(|s| s.1).take(count - chosen.len()));
+    if chosen.is_empty() {
+        return Err(PipelineError::Invalid(
             "no sampled frame has a face in every camera to fit the appearance on; set \
              [solve] appearance_frame in the manifest"
                 .into(),
-        )
-    })
+        ));
+    }
+    Ok(chosen)
 }
 
 /// The per-camera appearances of the run: fitted once and stored in RUN (so every chunk and
@@ -597,92 +606,118 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
             .map(|c| Arc::new(fitted.for_camera(c, &ctx.base_appearance)))
             .collect());
     }
-    let frame = choose_appearance_frame(ctx)?;
-    let _span = tracing::info_span!("appearance", frame).entered();
+    let frames = choose_appearance_frames(ctx, ctx.settings.appearance.frames.max(1))?;
+    let _span = tracing::info_span!("appearance", frames = ?frames).entered();
     let procedural = vec![base.clone(); ctx.cameras.len()];
-    let (views, failures) = frame_views(ctx, frame, &procedural)?;
-    if !failures.is_empty() {
-        return Err(PipelineError::Invalid(format!(
-            "appearance frame {frame}: {}",
-            failures
-                .iter()
-                .map(|(c, m)| format!("{c}: {m}"))
-                .collect::<Vec<_>>()
-                .join("; ")
-        )));
-    }
-    let mut params = ctx
-        .pnp(&views)
-        .map(|fit| {
-            let mut p = ctx.solver.rig.neutral_params();
-            p.pose = fit.pose;
-            p
-        })
-        .unwrap_or_else(|| ctx.default_start());
-    let rigid: Vec<_> = stages::cold_schedule().into_iter().take(3).collect();
-    let mut fitted = None;
-    let mut views = views;
-    // Pose with the current appearance, then the appearance at that pose, for a few rounds, so
-    // the pose the texture is fitted at is no longer the one the procedural albedo biased.
-    let given = match &ctx.settings.appearance_track {
-        Some(path) => {
-            let track = crate::report::track::Track::read(path)
-                .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+    let track = match &ctx.settings.appearance_track {
+        Some(path) => Some((
+            path,
+            crate::report::track::Track::read(path)
+                .map_err(|e| PipelineError::Invalid(e.to_string()))?,
+        )),
+        None => None,
+    };
+    // Per appearance frame: its views (every camera) and its parameters.
+    let mut sets: Vec<(i64, Vec<FrameView>, RigParams)> = Vec::new();
+    for &frame in &frames {
+        let (views, failures) = frame_views(ctx, frame, &procedural)?;
+        if !failures.is_empty() {
+            return Err(PipelineError::Invalid(format!(
+                "appearance frame {frame}: {}",
+                failures
+                    .iter()
+                    .map(|(c, m)| format!("{c}: {m}"))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )));
+        }
+        let mut params = ctx
+            .pnp(&views)
+            .map(|fit| {
+                let mut p = ctx.solver.rig.neutral_params();
+                p.pose = fit.pose;
+                p
+            })
+            .unwrap_or_else(|| ctx.default_start());
+        if let Some((path, track)) = &track {
             let f = track
                 .frames
                 .get(&frame)
                 .ok_or_else(|| PipelineError::File {
-                    path: path.clone(),
-                    message: format!("has no frame {frame} (the appearance frame)"),
+                    path: (*path).clone(),
+                    message: format!("has no frame {frame} (an appearance frame)"),
                 })?;
             params.pose = f.pose;
             if let Some(j) = f.jaw {
                 params.jaw = j;
             }
-            true
         }
-        None => false,
-    };
-    let rounds = if given {
+        sets.push((frame, views, params));
+    }
+    let frame = frames[0];
+    // The landmark rigid stages first; once a texture exists, only the photometric ones (the
+    // landmark stages would pull the head back to where the landmarks' bias puts it).
+    let rigid: Vec<_> = stages::cold_schedule().into_iter().take(3).collect();
+    let photometric = stages::photometric_stages();
+    let mut fitted = None;
+    // Pose with the current appearance, then the appearance at those poses, for a few rounds,
+    // so the poses the texture is fitted at are no longer the ones the procedural albedo
+    // biased.
+    let rounds = if track.is_some() {
         1
     } else {
         ctx.settings.appearance.pose_rounds.max(1)
     };
     for round in 0..rounds {
-        if !given {
-            let (p, _) = ctx.solver.solve(&views, &params, &rigid, |_| {})?;
-            params = p;
+        if track.is_none() {
+            let schedule = if round > 0 && ctx.settings.stages.photometric {
+                &photometric
+            } else {
+                &rigid
+            };
+            for (frame, views, params) in &mut sets {
+                let (p, _) = ctx.solver.solve(views, params, schedule, |_| {})?;
+                *params = p;
+                tracing::info!(
+                    round,
+                    frame = *frame,
+                    rotation = ?params.pose.rotation.as_array(),
+                    translation = ?params.pose.translation.as_slice(),
+                    "appearance frame pose"
+                );
+            }
         }
-        tracing::info!(
-            round,
-            rotation = ?params.pose.rotation.as_array(),
-            translation = ?params.pose.translation.as_slice(),
-            "appearance frame pose"
-        );
-        let av: Vec<AppearanceView> = views
+        let av: Vec<AppearanceView> = sets
             .iter()
-            .map(|v| AppearanceView {
-                camera: v.pinhole,
-                plate: &v.plate,
+            .flat_map(|(_, views, params)| {
+                views.iter().enumerate().map(|(c, v)| AppearanceView {
+                    camera: v.pinhole,
+                    plate: &v.plate,
+                    params: params.clone(),
+                    lighting: c,
+                })
             })
             .collect();
         let f = appearance::fit_appearance(
             &ctx.solver.rig,
             &ctx.solver.topology,
-            &params,
             &av,
+            ctx.cameras.len(),
             &ctx.base_appearance.lighting,
             ctx.base_appearance.options,
             &ctx.settings.appearance,
         )?;
-        for (c, v) in views.iter_mut().enumerate() {
-            v.appearance = Arc::new(f.for_camera(c, &ctx.base_appearance));
+        for (_, views, _) in &mut sets {
+            for (c, v) in views.iter_mut().enumerate() {
+                v.appearance = Arc::new(f.for_camera(c, &ctx.base_appearance));
+            }
         }
         fitted = Some(f);
     }
     let fitted = fitted.expect("at least one round ran");
     let rec = AppearanceRecord {
         frame,
+        frames: frames.clone(),
         cameras: names.clone(),
         texture_size: fitted.texture.width,
         lighting: fitted

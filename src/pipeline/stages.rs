@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use super::PipelineError;
 use super::groups::LandmarkGroups;
 use crate::energies::{
-    Appearance, EvalTimes, LandmarkBlock, PlateObservation, PriorBlock, RigBlock, RigBlocks,
-    SharedNetwork,
+    Appearance, EvalTimes, LandmarkBlock, PhotometricBlock, PlateObservation, PriorBlock, RigBlock,
+    RigBlocks, SharedNetwork,
 };
 use crate::render::MeshTopology;
 use crate::rig::{Pose, Rig, RigParams};
@@ -50,6 +50,13 @@ pub struct Stage {
     pub edge_weight: f64,
     /// Tie rotation and translation to the rigid stages' result.
     pub pose_prior: bool,
+    /// Weight of the photometric blocks (0: none). They join only where the appearance was
+    /// fitted (a texture): the procedural albedo does not look like a plate.
+    pub photometric_weight: f64,
+    /// Every landmark weight times this.
+    pub landmark_scale: f64,
+    /// The photometric blocks compare bin x bin pixel cells (coarse to fine over stages).
+    pub photometric_bin: u32,
     pub max_iterations: usize,
 }
 
@@ -92,6 +99,17 @@ pub struct StageSettings {
     pub iteration_scale: f64,
     /// The Dogleg's initial trust-region radius, in Jacobi-scaled units.
     pub initial_trust_radius: f64,
+    /// Run the photometric stages (where the appearance is fitted).
+    pub photometric: bool,
+    /// Linear-light colour difference worth one unit of photometric residual.
+    pub photometric_sigma: f64,
+    /// Huber scale of each pixel's colour residual, in units of sigma.
+    pub photometric_huber: f64,
+    /// The photometric stages' initial trust-region radius (Jacobi-scaled units): their energy
+    /// is smooth at their cell size, so full Gauss-Newton steps are worth trying first.
+    pub photometric_trust_radius: f64,
+    /// Side of the photometric window in samples (the window is the landmark crop).
+    pub photometric_resolution: u32,
 }
 
 impl Default for StageSettings {
@@ -104,6 +122,11 @@ impl Default for StageSettings {
             function_tolerance: 1e-4,
             iteration_scale: 1.0,
             initial_trust_radius: 1.0,
+            photometric: true,
+            photometric_sigma: 0.02,
+            photometric_huber: 2.0,
+            photometric_trust_radius: 1e3,
+            photometric_resolution: 320,
         }
     }
 }
@@ -125,6 +148,9 @@ fn stage(
         mouth_weight,
         edge_weight,
         pose_prior,
+        photometric_weight: 0.0,
+        landmark_scale: 1.0,
+        photometric_bin: 1,
         max_iterations,
     }
 }
@@ -163,8 +189,34 @@ pub fn cold_schedule() -> Vec<Stage> {
             false,
             6,
         ),
-        expression_stage(),
     ]
+    .into_iter()
+    .chain(photometric_stages())
+    .chain([expression_stage()])
+    .collect()
+}
+
+/// Head and jaw from the pixels, coarse to fine (8, 4, 2 and 1 pixel cells), the landmarks
+/// kept at a tenth of their weight to hold the basin. Skipped where the appearance is not
+/// fitted.
+pub fn photometric_stages() -> Vec<Stage> {
+    [8, 4, 2, 1]
+        .into_iter()
+        .map(|bin| Stage {
+            photometric_weight: 1.0,
+            landmark_scale: 0.1,
+            photometric_bin: bin,
+            ..stage(
+                &format!("photometric_{bin}"),
+                &[Rotation, Translation, JawOpen, JawRest],
+                1.0,
+                2.0,
+                0.5,
+                false,
+                5,
+            )
+        })
+        .collect()
 }
 
 /// From the previous frame's result.
@@ -180,8 +232,11 @@ pub fn warm_schedule() -> Vec<Stage> {
             false,
             4,
         ),
-        expression_stage(),
     ]
+    .into_iter()
+    .chain(photometric_stages())
+    .chain([expression_stage()])
+    .collect()
 }
 
 fn expression_stage() -> Stage {
@@ -212,6 +267,11 @@ pub struct StageRecord {
     pub network_seconds: f64,
     pub render_seconds: f64,
     pub linear_algebra_seconds: f64,
+    /// The head pose the stage ended at (`Pose`'s conventions, docs/conventions.md).
+    #[serde(default)]
+    pub rotation_xyz_rad: [f64; 3],
+    #[serde(default)]
+    pub translation_m: [f64; 3],
 }
 
 /// What every frame's solve shares.
@@ -235,17 +295,45 @@ impl FrameSolver {
         let mut params = start.clone();
         let mut records = Vec::new();
         let mut rigid: Option<Pose> = None;
+        let textured = views
+            .iter()
+            .all(|v| matches!(v.appearance.albedo, crate::render::Albedo::Texture(_)));
+        let mut photometric_ran = false;
         for s in schedule {
+            if s.photometric_weight > 0.0 && !(textured && self.settings.photometric) {
+                continue;
+            }
             on_stage(&s.name);
             if s.pose_prior && rigid.is_none() {
                 rigid = Some(params.pose);
             }
+            // After the pixels have placed the head, the landmarks (biased by pixels where the
+            // render and the plate differ) only move the jaw and the expression.
+            let held;
+            let s = if s.pose_prior && photometric_ran {
+                held = Stage {
+                    free: s
+                        .free
+                        .iter()
+                        .copied()
+                        .filter(|b| !matches!(b, Rotation | Translation))
+                        .collect(),
+                    ..s.clone()
+                };
+                &held
+            } else {
+                s
+            };
             let record = self.solve_stage(views, &mut params, s, rigid.as_ref())?;
+            photometric_ran |= s.photometric_weight > 0.0;
             tracing::debug!(stage = %s.name, cost = record.final_cost, "stage done");
-            if !s
-                .free
-                .iter()
-                .any(|b| matches!(b, JawOpen | JawRest | Weights))
+            // The expression stage's prior ties the head to the last rigid or photometric
+            // result: the pixels place the head better than the landmarks do.
+            if s.photometric_weight > 0.0
+                || !s
+                    .free
+                    .iter()
+                    .any(|b| matches!(b, JawOpen | JawRest | Weights))
             {
                 rigid = Some(params.pose);
             }
@@ -335,18 +423,43 @@ impl FrameSolver {
         }
         let weights = self
             .groups
-            .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight);
+            .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight)
+            .scaled(stage.landmark_scale);
         let times = Arc::new(EvalTimes::default());
         for v in views {
             let mut block = self
                 .landmark_block(v, &weights, &blocks, params)?
                 .with_times(times.clone());
             if stage.edge_weight > 0.0 {
-                block = block.with_edges(&self.groups.edges, stage.edge_weight);
+                block =
+                    block.with_edges(&self.groups.edges, stage.edge_weight * stage.landmark_scale);
             }
             problem
                 .add_residual_block(block, Loss::Trivial, &ids)
                 .map_err(invalid)?;
+            if stage.photometric_weight > 0.0 {
+                let s = &self.settings;
+                let block = PhotometricBlock::new(
+                    self.rig.clone(),
+                    self.topology.clone(),
+                    v.appearance.clone(),
+                    v.pinhole,
+                    &v.plate,
+                    &v.observation.crop,
+                    s.photometric_resolution,
+                    blocks.clone(),
+                    params.clone(),
+                    s.photometric_sigma,
+                    (v.camera.clone(), v.observation.frame),
+                )?
+                .with_pixel_loss(Loss::Huber(s.photometric_huber))
+                .with_weight(stage.photometric_weight)
+                .with_bin(stage.photometric_bin)
+                .with_times(times.clone());
+                problem
+                    .add_residual_block(block, Loss::Trivial, &ids)
+                    .map_err(invalid)?;
+            }
         }
         if stage.pose_prior
             && let Some(rigid) = rigid
@@ -384,7 +497,11 @@ impl FrameSolver {
                     .max(1),
                 function_tolerance: self.settings.function_tolerance,
                 // In Jacobi-scaled units; the default wastes the first steps shrinking it.
-                initial_trust_region_radius: self.settings.initial_trust_radius,
+                initial_trust_region_radius: if stage.photometric_weight > 0.0 {
+                    self.settings.photometric_trust_radius
+                } else {
+                    self.settings.initial_trust_radius
+                },
                 ..Default::default()
             })
             .map_err(|e| PipelineError::Invalid(format!("stage {}: {e}", stage.name)))?;
@@ -402,6 +519,8 @@ impl FrameSolver {
             render_seconds: times.render_seconds(),
             linear_algebra_seconds: (summary.normal_equations_time + summary.linear_solver_time)
                 .as_secs_f64(),
+            rotation_xyz_rad: params.pose.rotation.as_array(),
+            translation_m: params.pose.translation.into(),
         })
     }
 }
