@@ -10,7 +10,7 @@ use facesolve::networks::landmarks::{FACEMESH_SIZE, Layout, crop_tensor};
 use facesolve::networks::ndarray::{ArrayD, IxDyn};
 use facesolve::networks::store::{ModelStatus, ModelStore, astronaut_png, cache_root};
 use facesolve::networks::test_tangents;
-use facesolve::networks::{EngineKind, ModelId, Network};
+use facesolve::networks::{EngineKind, Kernels, ModelId, Network};
 
 #[derive(Subcommand)]
 pub enum ModelsCommand {
@@ -129,6 +129,7 @@ fn profile(store: &ModelStore, reps: usize, tangents: Option<usize>) -> anyhow::
     let x = facemesh_input()?;
     let files = store.model(ModelId::FaceMesh)?;
     let net = facesolve::networks::NativeNetwork::load(&files.onnx)?;
+    let kernels = net.kernels().name();
     let x = Tensor {
         shape: x.shape().to_vec(),
         data: x.iter().copied().collect(),
@@ -161,7 +162,7 @@ fn profile(store: &ModelStore, reps: usize, tangents: Option<usize>) -> anyhow::
     let total: f64 = ops.iter().map(|o| o.seconds).sum();
     let what = tangents.map_or("forward".to_string(), |p| format!("JVP P={p}"));
     println!(
-        "FaceMesh native {what}: whole call median {whole:.3} ms (fastest {fastest:.3}), sum of per-op medians {:.3} ms over {} ops ({} threads)",
+        "FaceMesh native {what}, {kernels} kernels: whole call median {whole:.3} ms (fastest {fastest:.3}), sum of per-op medians {:.3} ms over {} ops ({} threads)",
         total * 1e3,
         ops.len(),
         facesolve::networks::engine::thread_count()
@@ -207,10 +208,22 @@ fn bench(
     }
     let files = store.model(ModelId::FaceMesh)?;
     let mut engines = Vec::new();
-    for kind in [EngineKind::Tract, EngineKind::Native] {
-        let net = Network::from_files_with(&files.onnx, &files.jvp, kind)?;
+    // Every kernel set the CPU runs, fastest first, unless FACESOLVE_KERNELS picks one.
+    let sets = match std::env::var(facesolve::networks::native::KERNELS_ENV) {
+        Ok(s) if !matches!(s.trim().to_ascii_lowercase().as_str(), "" | "auto") => {
+            vec![Kernels::from_env().map_err(anyhow::Error::msg)?]
+        }
+        _ => Kernels::available(),
+    };
+    let runs = std::iter::once((EngineKind::Tract, None))
+        .chain(sets.into_iter().map(|k| (EngineKind::Native, Some(k))));
+    for (kind, kernels) in runs {
+        let mut net = Network::from_files_with(&files.onnx, &files.jvp, kind)?;
         if net.engine() != kind {
             bail!("FaceMesh does not run on the {} engine", kind.name());
+        }
+        if let (Some(k), Some(native)) = (kernels, net.native.take()) {
+            net.native = Some(native.with_kernels(k)?);
         }
         if kind == EngineKind::Tract {
             net.linear.prepare(ps)?;
@@ -228,9 +241,9 @@ fn bench(
             })?;
             jvp.push(serde_json::json!({"p": p, "ms": ms, "per_tangent_over_forward": (ms - forward) / p as f64 / forward}));
         }
-        let name = match kind {
-            EngineKind::Tract => "tract-onnx 0.23.10",
-            EngineKind::Native => "native",
+        let name = match kernels {
+            None => "tract-onnx 0.23.10".to_string(),
+            Some(k) => format!("native {}", k.name()),
         };
         engines.push(serde_json::json!({"engine": name, "forward_ms": forward, "jvp": jvp}));
     }

@@ -16,5 +16,5 @@ pub mod tensor;
 
 pub use engine::{Network, NetworkError, OnnxModel, ndarray};
 pub use jvp::{Jvp, JvpCheck, JvpModel, check_jvp, check_jvp_with, test_tangents};
-pub use native::{EngineKind, NativeNetwork, OpTime};
+pub use native::{EngineKind, Kernels, NativeNetwork, OpTime};
 pub use store::{ModelId, ModelStore, StoreError};

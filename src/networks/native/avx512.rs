@@ -10,106 +10,17 @@
 
 use std::arch::x86_64::*;
 
-use rayon::prelude::*;
-
-use super::kernels::Epilogue;
+use super::kernels::{Epilogue, Gate};
 use super::plan::Conv;
+use super::tiling::{Geo, SendPtr, split};
 
 /// Zeros standing in for the input pixels in the padding; the fast path needs ic <= its length.
 static ZEROS: [f32; MAX_IC] = [0.0; MAX_IC];
 pub(crate) const MAX_IC: usize = 2048;
 
-/// Below this many multiply-adds an op runs on the calling thread.
-const PAR_FMAS: usize = 1 << 17;
-
 /// Whether the CPU runs these kernels.
 pub(crate) fn available() -> bool {
     std::is_x86_feature_detected!("avx512f")
-}
-
-/// The convolution geometry the kernels see. A pointwise convolution over b entries is one row
-/// of b*h*w pixels.
-#[derive(Clone, Copy)]
-struct Geo {
-    ih: usize,
-    iw: usize,
-    ic: usize,
-    oh: usize,
-    ow: usize,
-    oc: usize,
-    kh: usize,
-    kw: usize,
-    sh: usize,
-    sw: usize,
-    pt: usize,
-    pl: usize,
-}
-
-impl Geo {
-    fn of(cv: &Conv) -> Self {
-        Geo {
-            ih: cv.ih,
-            iw: cv.iw,
-            ic: cv.ic,
-            oh: cv.oh,
-            ow: cv.ow,
-            oc: cv.oc,
-            kh: cv.kh,
-            kw: cv.kw,
-            sh: cv.sh,
-            sw: cv.sw,
-            pt: cv.pt,
-            pl: cv.pl,
-        }
-    }
-}
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: the tasks holding it write disjoint parts of the buffer it points into.
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-
-impl SendPtr {
-    /// (A method, so closures capture the wrapper, not the raw pointer inside.)
-    fn get(&self) -> *mut f32 {
-        self.0
-    }
-}
-
-/// Runs `f(rows, pixels, vector groups)` over the output, split over the threads in bands of
-/// rows, else of pixels within the row, else of output-channel groups.
-fn split(
-    rows: usize,
-    ow: usize,
-    groups: usize,
-    fmas: usize,
-    f: impl Fn(std::ops::Range<usize>, std::ops::Range<usize>, std::ops::Range<usize>) + Sync,
-) {
-    let threads = super::kernels::threads();
-    if threads <= 1 || fmas < PAR_FMAS {
-        return f(0..rows, 0..ow, 0..groups);
-    }
-    let parts = if fmas >= 16 * PAR_FMAS {
-        2 * threads
-    } else {
-        threads
-    };
-    let band = |n: usize, align: usize, i: usize| {
-        let per = n.div_ceil(parts).div_ceil(align) * align;
-        (i * per).min(n)..((i + 1) * per).min(n)
-    };
-    (0..parts).into_par_iter().for_each(|i| {
-        if rows >= parts {
-            f(band(rows, 1, i), 0..ow, 0..groups)
-        } else if ow >= 16 * parts {
-            for r in 0..rows {
-                f(r..r + 1, band(ow, 16, i), 0..groups)
-            }
-        } else {
-            f(0..rows, 0..ow, band(groups, 1, i))
-        }
-    });
 }
 
 /// Output channels per register tile column group: NV vectors of 16.
@@ -141,11 +52,12 @@ pub(crate) fn conv(x: &[f32], y: &mut [f32], b: usize, cv: &Conv, epi: &Epilogue
     if let Some(r) = epi.res {
         assert!(r.len() >= rows * g.ow * g.oc);
     }
-    if let Some(z) = epi.gate {
-        assert!(z.len() >= epi.per_entry * g.oc && epi.per_entry > 0);
-    }
-    if let Some(bits) = epi.bits {
-        assert!(bits.len() >= epi.per_entry * g.oc.div_ceil(16) && epi.per_entry > 0);
+    match epi.gate {
+        Gate::Own => {}
+        Gate::Floats(z) => assert!(z.len() >= epi.per_entry * g.oc && epi.per_entry > 0),
+        Gate::Bits(bits) => {
+            assert!(bits.len() >= epi.per_entry * g.oc.div_ceil(16) && epi.per_entry > 0)
+        }
     }
     assert!(epi.bias.is_none_or(|v| v.len() >= g.oc));
     assert!(
@@ -333,7 +245,7 @@ unsafe fn tile<const MR: usize, const NV: usize>(
     // Gate pixels, wrapping at the entry's end (a tile may straddle two entries).
     let mut gq = [0usize; MR];
     let nvt = g.oc.div_ceil(16);
-    if epi.gate.is_some() || epi.bits.is_some() {
+    if !matches!(epi.gate, Gate::Own) {
         let mut at = q0 % epi.per_entry;
         for slot in gq.iter_mut() {
             *slot = at;
@@ -365,14 +277,14 @@ unsafe fn tile<const MR: usize, const NV: usize>(
                 val = _mm512_add_ps(val, rv);
             }
             if let Some((pos, neg)) = gains {
-                let positive = match (epi.bits, epi.gate) {
-                    (Some(bits), _) => bits[gq[p] * nvt + c / 16],
-                    (None, Some(z)) => {
+                let positive = match epi.gate {
+                    Gate::Bits(bits) => bits[gq[p] * nvt + c / 16],
+                    Gate::Floats(z) => {
                         let zv =
                             unsafe { _mm512_maskz_loadu_ps(m, z.as_ptr().add(gq[p] * g.oc + c)) };
                         _mm512_cmp_ps_mask::<_CMP_GT_OQ>(zv, _mm512_setzero_ps())
                     }
-                    (None, None) => _mm512_cmp_ps_mask::<_CMP_GT_OQ>(val, _mm512_setzero_ps()),
+                    Gate::Own => _mm512_cmp_ps_mask::<_CMP_GT_OQ>(val, _mm512_setzero_ps()),
                 };
                 val = _mm512_mul_ps(val, _mm512_mask_blend_ps(positive, neg, pos));
             }

@@ -2,7 +2,8 @@
 //! as a batch through the same ops right after each op's primal (linear ops on the batch,
 //! activations by the primal pre-activation's sign, max-pools by the primal's argmax).
 
-use super::kernels::{self, Pool};
+use super::Kernels;
+use super::kernels::{self, Gate as EpiGate, Pool};
 use super::plan::{Op, Plan};
 
 /// A JVP output's tangents, written by the lanes at disjoint entries.
@@ -38,17 +39,16 @@ enum GateKind {
     None,
     /// `f`: the pre-activation, whose signs pick the activation's gains.
     Sign,
-    /// `bits`: those signs as bits per 16-channel vector (AVX-512 kernels).
+    /// `bits`: those signs as bits per 16-channel group (AVX2 and AVX-512 kernels).
     Bits,
     /// `f`: a max-pool's shares ([`kernels::Pool::shares`]).
     Shares,
-    /// `bits`: a tie-free max-pool's selection masks (AVX-512 kernels).
+    /// `bits`: a tie-free max-pool's selection masks (AVX2 and AVX-512 kernels).
     Masks,
 }
 
 /// Buffers reused across calls: one per plan slot for the primal and for the tangents, and
 /// the patch matrix scratch.
-#[derive(Default)]
 pub(crate) struct Workspace {
     prim: Vec<Vec<f32>>,
     col: Vec<f32>,
@@ -56,18 +56,18 @@ pub(crate) struct Workspace {
     lanes: Vec<Lane>,
     /// Per op, what the JVP's tangents need from the primal.
     gates: Vec<Gate>,
-    /// Use the AVX-512 kernels where the CPU has them (else the portable ones).
-    fast: bool,
+    /// The kernel set (one the CPU has).
+    kernels: Kernels,
 }
 
 impl Workspace {
-    pub fn new(slots: usize, fast: bool) -> Self {
+    pub fn new(slots: usize, kernels: Kernels) -> Self {
         Workspace {
             prim: vec![Vec::new(); slots],
             col: Vec::new(),
             lanes: Vec::new(),
             gates: Vec::new(),
-            fast,
+            kernels,
         }
     }
 }
@@ -175,11 +175,10 @@ fn primal(op: &Op, ws: &mut Workspace, pre_activation: bool) {
             } else {
                 cv.act.as_ref()
             },
-            gate: None,
-            bits: None,
+            gate: EpiGate::Own,
             per_entry: cv.oh * cv.ow,
         };
-        kernels::conv(&ws.prim[cv.x], ys, 1, cv, &mut ws.col, &epi, ws.fast);
+        kernels::conv(&ws.prim[cv.x], ys, 1, cv, &mut ws.col, &epi, ws.kernels);
     } else {
         run_linear_part(op, &ws.prim, ys, 1);
         let c = channels(op);
@@ -286,19 +285,16 @@ pub(crate) fn jvp_timed(
         // Primal up to the activation: z, whose signs give the tangents' gains.
         primal(op, ws, act.is_some());
         let len = out_len(op);
-        let fast = kernels::fast_kernels(ws.fast);
         let gate = &mut ws.gates[i];
         gate.kind = GateKind::None;
         if let Some((x, pool)) = pool_of(op) {
-            #[cfg(target_arch = "x86_64")]
-            if fast
-                && super::avx512::pool_masks(
-                    &pool,
-                    &ws.prim[x],
-                    &ws.prim[op.output()],
-                    &mut gate.bits,
-                )
-            {
+            if kernels::pool_masks(
+                ws.kernels,
+                &pool,
+                &ws.prim[x],
+                &ws.prim[op.output()],
+                &mut gate.bits,
+            ) {
                 gate.kind = GateKind::Masks;
             }
             if gate.kind == GateKind::None {
@@ -307,9 +303,9 @@ pub(crate) fn jvp_timed(
             }
         } else if let Some(a) = act {
             let z = &ws.prim[op.output()][..len];
-            #[cfg(target_arch = "x86_64")]
-            if fast && matches!(op, Op::Conv(_)) {
-                super::avx512::sign_bits(z, channels(op), &mut gate.bits);
+            // Bits where the kernels read them; the portable ones keep the floats.
+            if ws.kernels != Kernels::Portable && matches!(op, Op::Conv(_)) {
+                kernels::sign_bits(ws.kernels, z, channels(op), &mut gate.bits);
                 gate.kind = GateKind::Bits;
             }
             if gate.kind == GateKind::None {
@@ -348,7 +344,7 @@ pub(crate) fn jvp_timed(
         .collect();
     let group = tangent_group(p.div_ceil(lanes));
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let (gates, fast) = (&ws.gates[..], ws.fast);
+    let (gates, kernel_set) = (&ws.gates[..], ws.kernels);
     let run_lane = |lane: &mut Lane| {
         let mut secs = vec![0.0f64; plan.ops.len()];
         if lane.tan.len() < plan.slot_len.len() {
@@ -365,7 +361,7 @@ pub(crate) fn jvp_timed(
             lane.tan[plan.input_slot] = tin;
             for (i, op) in plan.ops.iter().enumerate() {
                 let start = std::time::Instant::now();
-                tangents(op, lane, &gates[i], g, fast);
+                tangents(op, lane, &gates[i], g, kernel_set);
                 secs[i] += start.elapsed().as_secs_f64();
             }
             for (o, (ptr, len)) in plan.outputs.iter().zip(&out_ptrs) {
@@ -401,16 +397,24 @@ pub(crate) fn jvp_timed(
 }
 
 /// The tangents of one op for `b` entries, from the primal's gate of that op.
-fn tangents(op: &Op, ws: &mut Lane, gate: &Gate, b: usize, fast: bool) {
+fn tangents(op: &Op, ws: &mut Lane, gate: &Gate, b: usize, kernel_set: Kernels) {
     let act = activation(op);
     let len = out_len(op);
     let mut ty = take(&mut ws.tan, op.output(), b * len);
     let tys = &mut ty[..b * len];
-    let sign = (gate.kind == GateKind::Sign).then(|| &gate.f[..len]);
+    let epi_gate = match gate.kind {
+        GateKind::Sign => EpiGate::Floats(&gate.f[..len]),
+        GateKind::Bits => EpiGate::Bits(&gate.bits[..]),
+        GateKind::None | GateKind::Shares | GateKind::Masks => {
+            assert!(act.is_none(), "an activation without the primal's gate");
+            EpiGate::Own
+        }
+    };
     if let Some((x, pool)) = pool_of(op) {
         match gate.kind {
-            #[cfg(target_arch = "x86_64")]
-            GateKind::Masks => super::avx512::pool_tangent(&pool, &gate.bits, &ws.tan[x], tys, b),
+            GateKind::Masks => {
+                kernels::pool_tangent(kernel_set, &pool, &gate.bits, &ws.tan[x], tys, b)
+            }
             _ => pool.tangent(&gate.f, &ws.tan[x], tys, b),
         }
     } else if let Op::Conv(cv) = op {
@@ -418,11 +422,10 @@ fn tangents(op: &Op, ws: &mut Lane, gate: &Gate, b: usize, fast: bool) {
             bias: None,
             res: cv.res.map(|r| &ws.tan[r][..b * len]),
             act,
-            gate: sign,
-            bits: (gate.kind == GateKind::Bits).then_some(&gate.bits[..]),
+            gate: epi_gate,
             per_entry: cv.oh * cv.ow,
         };
-        kernels::conv(&ws.tan[cv.x], tys, b, cv, &mut ws.col, &epi, fast);
+        kernels::conv(&ws.tan[cv.x], tys, b, cv, &mut ws.col, &epi, kernel_set);
     } else {
         run_linear_part(op, &ws.tan, tys, b);
         let res = match op {
@@ -435,7 +438,7 @@ fn tangents(op: &Op, ws: &mut Lane, gate: &Gate, b: usize, fast: bool) {
                 len,
                 channels(op),
                 res.map(|r| &ws.tan[r][..b * len]),
-                sign,
+                epi_gate,
                 act,
             );
         }

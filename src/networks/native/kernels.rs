@@ -5,6 +5,7 @@
 
 use rayon::prelude::*;
 
+use super::Kernels;
 use super::plan::{Act, Conv};
 
 /// Below this many output values an op runs on the calling thread (rayon's fork/join costs
@@ -198,52 +199,68 @@ pub(crate) fn im2col(x: &[f32], col: &mut [f32], b: usize, cv: &Conv) {
     });
 }
 
+/// Where the activation's gain for a value comes from.
+#[derive(Clone, Copy)]
+pub(crate) enum Gate<'a> {
+    /// The primal: the sign of the value itself.
+    Own,
+    /// Tangents: the sign of the primal pre-activation, [per_entry, c] floats.
+    Floats(&'a [f32]),
+    /// Tangents: those signs as bits, one `u16` per pixel and 16 channels ([`sign_bits`]).
+    Bits(&'a [u16]),
+}
+
 /// What happens to the accumulated convolution before it is stored, per output value at pixel
 /// `q` (counted over the whole batch) and channel `o`: `v += bias[o]; v += res[q, o];` then the
-/// activation's gain, chosen by the sign of `v` itself or, for tangents, of the primal
-/// pre-activation `gate[q % per_entry, o]`.
+/// activation's gain, chosen as `gate` says (for tangents, by the primal pre-activation at
+/// pixel `q % per_entry`).
 #[derive(Clone, Copy)]
 pub(crate) struct Epilogue<'a> {
     pub bias: Option<&'a [f32]>,
     pub res: Option<&'a [f32]>,
     pub act: Option<&'a Act>,
-    pub gate: Option<&'a [f32]>,
-    /// The gate as sign bits per pixel and 16-channel vector (AVX-512 kernels only; see
-    /// `avx512::sign_bits`), used instead of `gate` when given.
-    pub bits: Option<&'a [u16]>,
+    pub gate: Gate<'a>,
     /// Output pixels per batch entry (the gate's pixel count).
     pub per_entry: usize,
 }
 
 impl Epilogue<'_> {
-    /// Applies the epilogue to a raw convolution output `y` of `c` channels.
-    fn apply(&self, y: &mut [f32], c: usize) {
+    /// Applies the epilogue to a raw convolution output `y` of `c` channels. Every gate goes to
+    /// its own pass: a tangent must never be gated by its own sign, which is the primal's rule.
+    pub(crate) fn apply(&self, y: &mut [f32], c: usize) {
         match self.gate {
-            None => primal_epilogue(y, c, self.bias, self.res, self.act),
-            Some(z) => {
-                debug_assert!(self.bias.is_none(), "tangents carry no bias");
-                let n = self.per_entry * c;
-                tangent_epilogue(y, n, c, self.res, Some(&z[..n]), self.act)
+            Gate::Own => primal_epilogue(y, c, self.bias, self.res, self.act),
+            Gate::Floats(_) | Gate::Bits(_) => {
+                assert!(self.bias.is_none(), "tangents carry no bias");
+                tangent_epilogue(y, self.per_entry * c, c, self.res, self.gate, self.act)
             }
         }
     }
 }
 
-/// Whether the AVX-512 kernels run: asked for (`fast`) and the CPU has them.
-pub(crate) fn fast_kernels(fast: bool) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        fast && super::avx512::available()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = fast;
-        false
+/// Per pixel and 16-channel group of `z` ([pixels, c]), the lanes where z > 0, lane i in bit i:
+/// the gate the tangents' activation gains are chosen by (32x less memory than z itself).
+pub(crate) fn sign_bits(kernels: Kernels, z: &[f32], c: usize, bits: &mut Vec<u16>) {
+    match kernels {
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx512 => super::avx512::sign_bits(z, c, bits),
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx2 => super::avx2::sign_bits(z, c, bits),
+        _ => {
+            let nv = c.div_ceil(16);
+            bits.clear();
+            bits.resize(z.len() / c * nv, 0);
+            for (px, out) in z.chunks_exact(c).zip(bits.chunks_exact_mut(nv)) {
+                for (ch, &v) in px.iter().enumerate() {
+                    out[ch / 16] |= ((v > 0.0) as u16) << (ch % 16);
+                }
+            }
+        }
     }
 }
 
-/// `y = epilogue(conv(x))` for `b` batch entries; `col` is scratch for patches; `fast` picks
-/// the AVX-512 kernels (when the CPU has them).
+/// `y = epilogue(conv(x))` for `b` batch entries; `col` is scratch for patches.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn conv(
     x: &[f32],
     y: &mut [f32],
@@ -251,28 +268,33 @@ pub(crate) fn conv(
     cv: &Conv,
     col: &mut Vec<f32>,
     epi: &Epilogue,
-    fast: bool,
+    kernels: Kernels,
 ) {
     let m = b * cv.oh * cv.ow;
     #[cfg(target_arch = "x86_64")]
-    if fast_kernels(fast) && cv.ic <= super::avx512::MAX_IC {
-        use super::avx512;
-        match cv.kind {
-            super::plan::ConvKind::Depthwise => {
-                avx512::depthwise(x, y, b, cv, epi.bias);
-                if epi.res.is_some() || epi.act.is_some() {
-                    let rest = Epilogue { bias: None, ..*epi };
-                    rest.apply(&mut y[..m * cv.oc], cv.oc);
+    if kernels != Kernels::Portable {
+        use super::plan::ConvKind;
+        use super::{avx2, avx512};
+        match (kernels, cv.kind) {
+            (Kernels::Avx512 | Kernels::Avx2, ConvKind::Depthwise) => {
+                // Both sets add only the bias in registers (FaceMesh's depthwise convolutions
+                // have nothing else); residual and activation, with the tangents' gate, go
+                // through the one shared pass.
+                if kernels == Kernels::Avx512 {
+                    avx512::depthwise(x, y, b, cv, epi.bias);
+                } else {
+                    avx2::depthwise(x, y, b, cv, epi.bias);
                 }
+                Epilogue { bias: None, ..*epi }.apply(&mut y[..m * cv.oc], cv.oc);
+                return;
             }
-            _ => avx512::conv(x, y, b, cv, epi),
+            (Kernels::Avx512, _) if cv.ic <= avx512::MAX_IC => {
+                return avx512::conv(x, y, b, cv, epi);
+            }
+            (Kernels::Avx2, _) if cv.ic <= avx2::MAX_IC => return avx2::conv(x, y, b, cv, epi),
+            _ => {}
         }
-        return;
     }
-    assert!(
-        epi.bits.is_none(),
-        "sign-bit gates need the AVX-512 kernels"
-    );
     match cv.kind {
         super::plan::ConvKind::Pointwise => matmul(m, cv.ic, cv.oc, x, &cv.w, y),
         super::plan::ConvKind::Depthwise => depthwise(x, y, b, cv),
@@ -360,22 +382,53 @@ simd! {
     }
 }
 
+simd! {
+    fn tangent_rows_bits(t: &mut [f32], c: usize, res: Option<&[f32]>, bits: &[u16], act: Option<&Act>) {
+        if let Some(r) = res {
+            for (v, &rr) in t.iter_mut().zip(r) {
+                *v += rr;
+            }
+        }
+        if let Some(a) = act {
+            let nv = c.div_ceil(16);
+            for (px, bp) in t.chunks_exact_mut(c).zip(bits.chunks_exact(nv)) {
+                for (ch, ((v, &p), &n)) in px.iter_mut().zip(&a.pos).zip(&a.neg).enumerate() {
+                    *v *= if (bp[ch / 16] >> (ch % 16)) & 1 != 0 { p } else { n };
+                }
+            }
+        }
+    }
+}
+
 /// Tangents of `y = act(conv + res)` for `b` entries of `n` values: t = (t + t_res) · act'(z),
-/// with z the primal pre-activation (batch 1, broadcast over the entries).
+/// with z the primal pre-activation (batch 1, broadcast over the entries) given by `gate` as
+/// floats or sign bits.
 pub(crate) fn tangent_epilogue(
     t: &mut [f32],
     n: usize,
     c: usize,
     res: Option<&[f32]>,
-    z: Option<&[f32]>,
+    gate: Gate,
     act: Option<&Act>,
 ) {
     if res.is_none() && act.is_none() {
         return;
     }
+    assert!(
+        act.is_none() || !matches!(gate, Gate::Own),
+        "a tangent's activation gain comes from the primal, not from the tangent"
+    );
+    let nv = c.div_ceil(16);
     let run = |e: usize, part: &mut [f32], off: usize| {
         let r = res.map(|r| &r[e * n + off..e * n + off + part.len()]);
-        tangent_rows(part, c, r, z.map(|z| &z[off..off + part.len()]), act);
+        match gate {
+            Gate::Bits(bits) => {
+                let (p0, p1) = (off / c, (off + part.len()) / c);
+                tangent_rows_bits(part, c, r, &bits[p0 * nv..p1 * nv], act)
+            }
+            Gate::Floats(z) => tangent_rows(part, c, r, Some(&z[off..off + part.len()]), act),
+            Gate::Own => tangent_rows(part, c, r, None, None),
+        }
     };
     let chunk = (PAR_MIN / c).max(1) * c;
     if t.len() >= PAR_MIN && threads() > 1 {
@@ -465,6 +518,50 @@ impl Pool {
             let te = &tx[e * self.in_len()..(e + 1) * self.in_len()];
             pool_tangent_row(self, shares, te, out, oy);
         });
+    }
+}
+
+/// A max-pool's selection for the tangents where the kernel set has it: per output pixel,
+/// 16-channel group and window position, the lanes where the input equals the window's max.
+/// False (no masks; use [`Pool::shares`]) on the portable kernels, or where a window has tied
+/// maxima, which share the tangent instead.
+pub(crate) fn pool_masks(
+    kernels: Kernels,
+    pool: &Pool,
+    x: &[f32],
+    y: &[f32],
+    out: &mut Vec<u16>,
+) -> bool {
+    match kernels {
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx512 => super::avx512::pool_masks(pool, x, y, out),
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx2 => super::avx2::pool_masks(pool, x, y, out),
+        _ => {
+            let _ = (pool, x, y, out);
+            false
+        }
+    }
+}
+
+/// Max-pool tangents [b, out] from tangents [b, in] and tie-free [`pool_masks`].
+pub(crate) fn pool_tangent(
+    kernels: Kernels,
+    pool: &Pool,
+    masks: &[u16],
+    tx: &[f32],
+    ty: &mut [f32],
+    b: usize,
+) {
+    match kernels {
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx512 => super::avx512::pool_tangent(pool, masks, tx, ty, b),
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx2 => super::avx2::pool_tangent(pool, masks, tx, ty, b),
+        _ => {
+            let _ = (pool, masks, tx, ty, b);
+            unreachable!("pool masks come only from the AVX2 and AVX-512 kernels")
+        }
     }
 }
 

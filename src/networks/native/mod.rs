@@ -5,12 +5,17 @@
 //! each op as one batch. It reads the same converted ONNX file as the tract engine.
 //! Graphs outside its op set are refused with [`NativeError::Unsupported`]; `Network` then uses
 //! tract. The choice: `FACESOLVE_ENGINE=native|tract` (default native), see [`EngineKind`].
+//! Its hand-written kernels come in three sets chosen at run time, see [`Kernels`].
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod exec;
 mod kernels;
 mod plan;
+#[cfg(target_arch = "x86_64")]
+mod tiling;
 
 use std::path::Path;
 use std::sync::{Mutex, OnceLock};
@@ -58,8 +63,105 @@ impl std::str::FromStr for EngineKind {
     }
 }
 
+/// Which set of kernels the native engine's convolutions, depthwise convolutions and max-pool
+/// tangents run on. All three give the same values up to f32 rounding; the tests check every set
+/// the CPU has against the f64 interpreter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Kernels {
+    /// Loops the compiler vectorises and the `gemm` crate: any CPU.
+    Portable,
+    /// Hand-written AVX2 + FMA register tiles (x86-64 from about 2013 on).
+    Avx2,
+    /// Hand-written AVX-512F register tiles with lane masks.
+    Avx512,
+}
+
+/// The environment variable forcing a kernel set: `portable`, `avx2`, `avx512` or `auto`.
+pub const KERNELS_ENV: &str = "FACESOLVE_KERNELS";
+
+impl Kernels {
+    pub const ALL: [Kernels; 3] = [Kernels::Avx512, Kernels::Avx2, Kernels::Portable];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Portable => "portable",
+            Kernels::Avx2 => "avx2",
+            Kernels::Avx512 => "avx512",
+        }
+    }
+
+    /// Whether this CPU runs the set.
+    pub fn is_available(self) -> bool {
+        match self {
+            Kernels::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2 => avx2::available(),
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512 => avx512::available(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The sets this CPU runs, fastest first.
+    pub fn available() -> Vec<Kernels> {
+        Self::ALL.into_iter().filter(|k| k.is_available()).collect()
+    }
+
+    /// The fastest set this CPU runs.
+    pub fn best() -> Kernels {
+        Self::available()[0]
+    }
+
+    /// `FACESOLVE_KERNELS`; unset, empty or `auto`: [`Kernels::best`]. A set this CPU lacks is
+    /// an error, so a forced path never silently measures or tests another one.
+    pub fn from_env() -> Result<Self, String> {
+        match std::env::var(KERNELS_ENV) {
+            Err(_) => Ok(Self::best()),
+            Ok(s) if matches!(s.trim().to_ascii_lowercase().as_str(), "" | "auto") => {
+                Ok(Self::best())
+            }
+            Ok(s) => {
+                let k: Kernels = s.parse()?;
+                k.check()?;
+                Ok(k)
+            }
+        }
+    }
+
+    /// An error naming what the CPU runs when it cannot run `self`.
+    pub fn check(self) -> Result<(), String> {
+        if self.is_available() {
+            return Ok(());
+        }
+        let have: Vec<&str> = Self::available().iter().map(|k| k.name()).collect();
+        Err(format!(
+            "{KERNELS_ENV}={}: this CPU cannot run those kernels (it runs: {})",
+            self.name(),
+            have.join(", ")
+        ))
+    }
+}
+
+impl std::str::FromStr for Kernels {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "portable" => Ok(Kernels::Portable),
+            "avx2" => Ok(Kernels::Avx2),
+            "avx512" | "avx-512" => Ok(Kernels::Avx512),
+            other => Err(format!(
+                "{KERNELS_ENV}={other:?}: expected \"portable\", \"avx2\", \"avx512\" or \"auto\""
+            )),
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum NativeError {
+    /// `FACESOLVE_KERNELS` names no kernel set, or one this CPU cannot run.
+    #[error("{0}")]
+    Kernels(String),
     #[error("{path}: cannot read ONNX model: {detail}")]
     Load {
         path: std::path::PathBuf,
@@ -86,8 +188,8 @@ pub struct NativeNetwork {
     plan: plan::Plan,
     /// Free workspaces; a call takes one (or makes one) and gives it back.
     pool: Mutex<Vec<exec::Workspace>>,
-    /// Whether calls may use the AVX-512 kernels (they do where the CPU has them).
-    fast_kernels: bool,
+    /// The kernel set every call runs (one this CPU has).
+    kernels: Kernels,
 }
 
 impl std::fmt::Debug for NativeNetwork {
@@ -113,8 +215,10 @@ fn thread_pool() -> &'static rayon::ThreadPool {
 }
 
 impl NativeNetwork {
-    /// Reads an ONNX file and plans it.
+    /// Reads an ONNX file and plans it, on the kernels `FACESOLVE_KERNELS` asks for (default:
+    /// the fastest this CPU has).
     pub fn load(path: &Path) -> Result<Self, NativeError> {
+        let kernels = Kernels::from_env().map_err(NativeError::Kernels)?;
         let name = super::engine::model_name(path);
         let plan = plan::plan_for_path(path).map_err(|e| match e {
             plan::PlanError::Load(detail) => NativeError::Load {
@@ -127,23 +231,31 @@ impl NativeNetwork {
             },
         })?;
         tracing::debug!(
-            "{name}: native plan of {} ops over {} buffers",
+            "{name}: native plan of {} ops over {} buffers, {} kernels",
             plan.ops.len(),
-            plan.slot_len.len()
+            plan.slot_len.len(),
+            kernels.name()
         );
         Ok(Self {
             name,
             plan,
             pool: Mutex::new(Vec::new()),
-            fast_kernels: true,
+            kernels,
         })
     }
 
-    /// The same network on the portable kernels only (the AVX-512 ones off), for comparisons.
-    pub fn with_portable_kernels(mut self) -> Self {
-        self.fast_kernels = false;
+    /// The same network on another kernel set; an error if this CPU cannot run it.
+    pub fn with_kernels(mut self, kernels: Kernels) -> Result<Self, NativeError> {
+        kernels.check().map_err(NativeError::Kernels)?;
+        self.kernels = kernels;
+        // Workspaces keep kernel-specific gates.
         self.pool.get_mut().expect("workspace pool").clear();
-        self
+        Ok(self)
+    }
+
+    /// The kernel set calls run on.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
     }
 
     /// The plan's ops by kind, e.g. `conv1x1 22, depthwise 20, ...` (for logs and tests).
@@ -222,7 +334,7 @@ impl NativeNetwork {
             .lock()
             .expect("workspace pool")
             .pop()
-            .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len(), self.fast_kernels));
+            .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len(), self.kernels));
         let pool = thread_pool();
         // Wake every worker at once: idle (virtual) cores take tens of microseconds to come
         // back, and the first op would otherwise wait for the second worker after the first.

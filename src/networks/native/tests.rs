@@ -348,37 +348,130 @@ fn jvp_matches_f64_central_differences() {
     assert_eq!(j.tangents[2].shape, vec![p, 36, 4]);
 }
 
-/// Both kernel sets against an independent path on every CPU: the portable kernels (and the
-/// AVX-512 ones where the CPU has them) against the f64 interpreter, forward and the JVP on a
-/// smooth input (f64 central differences). Where both kernel sets run, also against each other,
-/// forward and JVP, with max-pool ties (a quantised input, where central differences are
-/// undefined) and a tangent count that leaves a partial group.
-#[test]
-fn fast_and_portable_kernels_agree() {
-    let dir = tmpdir("kernels");
-    let path = block_graph(dir.path());
-    let reference = ReferenceGraph::load(&path).unwrap();
-    let portable = NativeNetwork::load(&path).unwrap().with_portable_kernels();
-    let fast = kernels::fast_kernels(true).then(|| NativeNetwork::load(&path).unwrap());
+/// The edge cases of the kernels: channel counts that end inside vectors (5, 13, 9, 20, 70),
+/// rows whose pixel counts leave partial tiles, a depthwise convolution with a Relu and one with
+/// a residual and a PRelu (their tangents must be gated by the primal, not by themselves), a
+/// strided depthwise, a max-pool and a head whose kernel covers its whole input (rows shorter
+/// than a tile).
+fn edge_graph(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut b = Builder::new(&EDGE_SHAPE.map(|d| d as i64));
+    b.add(node(
+        "Transpose",
+        &["image"],
+        "nchw",
+        vec![attr_ints("perm", &[0, 3, 1, 2])],
+    ));
+    b.conv("nchw", "stem", 5, 13, 3, 1, [1, 1, 1, 1], false); // 13 x 9 x 19
+    let s = b.random("s_stem", &[13, 1, 1], 0.4);
+    b.add(node("PRelu", &["stem", &s], "p0", vec![]));
+    b.conv("p0", "pw1", 13, 9, 1, 1, [0, 0, 0, 0], false); // 9 x 9 x 19
+    b.add(node("Relu", &["pw1"], "r1", vec![]));
+    b.conv("r1", "dw1", 9, 9, 3, 1, [1, 1, 1, 1], true);
+    b.add(node("Relu", &["dw1"], "d1", vec![]));
+    b.conv("d1", "dw2", 9, 9, 3, 1, [1, 1, 1, 1], true);
+    b.add(node("Add", &["r1", "dw2"], "sum", vec![]));
+    let s = b.random("s_sum", &[9, 1, 1], 0.4);
+    b.add(node("PRelu", &["sum", &s], "d2", vec![]));
+    b.conv("d2", "dw3", 9, 9, 3, 2, [0, 0, 1, 1], true); // 9 x 4 x 9
+    b.add(node("Relu", &["dw3"], "d3", vec![]));
+    b.conv("d3", "pw2", 9, 20, 1, 1, [0, 0, 0, 0], false); // 20 x 4 x 9
+    let s = b.random("s_pw2", &[20, 1, 1], 0.4);
+    b.add(node("PRelu", &["pw2", &s], "p2", vec![]));
+    let pool = vec![
+        attr_ints("kernel_shape", &[2, 2]),
+        attr_ints("strides", &[2, 2]),
+    ];
+    b.add(node("MaxPool", &["p2"], "mp", pool)); // 20 x 2 x 4
+    let w = b.random("head_w", &[70, 20, 2, 4], 0.3);
+    let hb = b.random("head_b", &[70], 0.2);
+    b.add(node(
+        "Conv",
+        &["mp", &w, &hb],
+        "head",
+        vec![
+            attr_ints("kernel_shape", &[2, 4]),
+            attr_ints("strides", &[1, 1]),
+            attr_ints("pads", &[0, 0, 0, 0]),
+            attr_int("group", 1),
+        ],
+    )); // 70 x 1 x 1
+    b.add(node("Relu", &["head"], "head_r", vec![]));
+    b.add(node(
+        "Transpose",
+        &["head_r"],
+        "out_head",
+        vec![attr_ints("perm", &[0, 2, 3, 1])],
+    ));
+    b.add(node(
+        "Transpose",
+        &["d3"],
+        "out_d3",
+        vec![attr_ints("perm", &[0, 2, 3, 1])],
+    ));
+    b.write(
+        &[
+            ("out_head", &[1, 1, 1, 70][..]),
+            ("out_d3", &[1, 4, 9, 9][..]),
+        ],
+        dir,
+    )
+}
+
+const EDGE_SHAPE: [usize; 4] = [1, 9, 19, 5];
+
+/// The network at `path` on every kernel set this CPU runs (and only on those).
+fn on_every_kernel_set(path: &std::path::Path) -> Vec<NativeNetwork> {
+    let nets: Vec<NativeNetwork> = Kernels::available()
+        .into_iter()
+        .map(|k| NativeNetwork::load(path).unwrap().with_kernels(k).unwrap())
+        .collect();
+    let names: Vec<&str> = nets.iter().map(|n| n.kernels().name()).collect();
+    eprintln!("kernel sets checked: {}", names.join(", "));
+    nets
+}
+
+/// Forward against the f64 interpreter, and the JVP (P tangents, a count that leaves partial
+/// tangent groups) against f64 central differences, on every kernel set this CPU runs.
+fn check_every_kernel_set(path: &std::path::Path, shape: &[usize], seed: u64) {
+    let reference = ReferenceGraph::load(path).unwrap();
+    let n: usize = shape.iter().product();
     let p = 7;
-    let t = values(p * N, 21, 1.0);
-    let tangents = Tensor::new(vec![p, 12, 10, 3], t.clone()).unwrap();
-    let smooth = values(N, 20, 1.0);
-    let x = Tensor::new(SHAPE.to_vec(), smooth.clone()).unwrap();
-    let f64_run = |x: &[f32], dir: Option<(&[f32], f64)>| {
-        let xs = x.iter().enumerate().map(|(i, &a)| match dir {
+    let t = values(p * n, seed + 1, 1.0);
+    let mut tshape = shape.to_vec();
+    tshape[0] = p;
+    let tangents = Tensor::new(tshape, t.clone()).unwrap();
+    let smooth = values(n, seed, 1.0);
+    let x = Tensor::new(shape.to_vec(), smooth.clone()).unwrap();
+    let f64_run = |dir: Option<(&[f32], f64)>| {
+        let xs = smooth.iter().enumerate().map(|(i, &a)| match dir {
             Some((d, h)) => a as f64 + h * d[i] as f64,
             None => a as f64,
         });
-        let xs = ArrayD::from_shape_vec(IxDyn(&SHAPE), xs.collect()).unwrap();
+        let xs = ArrayD::from_shape_vec(IxDyn(shape), xs.collect()).unwrap();
         reference.run(xs.view()).unwrap()
     };
-    let want = f64_run(&smooth, None);
+    let want = f64_run(None);
     let h = 1e-7;
-    for (name, net) in
-        std::iter::once(("portable", &portable)).chain(fast.iter().map(|f| ("avx-512", f)))
-    {
-        for (g, w) in net.forward(&x).unwrap().iter().zip(&want) {
+    let cds: Vec<Vec<Vec<f64>>> = (0..p)
+        .map(|k| {
+            let d = &t[k * n..(k + 1) * n];
+            let (plus, minus) = (f64_run(Some((d, h))), f64_run(Some((d, -h))));
+            plus.iter()
+                .zip(&minus)
+                .map(|(a, b)| {
+                    a.iter()
+                        .zip(b.iter())
+                        .map(|(a, b)| (a - b) / (2.0 * h))
+                        .collect()
+                })
+                .collect()
+        })
+        .collect();
+    for net in on_every_kernel_set(path) {
+        let name = net.kernels().name();
+        let fwd = net.forward(&x).unwrap();
+        for (g, w) in fwd.iter().zip(&want) {
+            assert_eq!(g.shape, w.shape());
             let w: Vec<f64> = w.iter().copied().collect();
             let e = rel_err(&g.data, &w);
             assert!(
@@ -387,19 +480,13 @@ fn fast_and_portable_kernels_agree() {
             );
         }
         let j = net.jvp(&x, &tangents).unwrap();
-        for k in 0..p {
-            let d = &t[k * N..(k + 1) * N];
-            let (plus, minus) = (
-                f64_run(&smooth, Some((d, h))),
-                f64_run(&smooth, Some((d, -h))),
-            );
-            for (i, (a, b)) in plus.iter().zip(&minus).enumerate() {
-                let cd: Vec<f64> = a
-                    .iter()
-                    .zip(b.iter())
-                    .map(|(a, b)| (a - b) / (2.0 * h))
-                    .collect();
-                let e = rel_err(j.tangents[i].batch_entry(k), &cd);
+        assert_eq!(
+            j.outputs, fwd,
+            "{name}: the JVP's primal is the forward pass"
+        );
+        for (k, cd) in cds.iter().enumerate() {
+            for (i, cd) in cd.iter().enumerate() {
+                let e = rel_err(j.tangents[i].batch_entry(k), cd);
                 assert!(
                     e < 1e-5,
                     "{name}: tangent {k}, output {i} against f64, relative error {e:.3e}"
@@ -407,41 +494,135 @@ fn fast_and_portable_kernels_agree() {
             }
         }
     }
-    let Some(fast) = fast else {
-        eprintln!("no AVX-512 on this CPU: the portable kernels were checked against f64 only");
-        return;
-    };
-    for (tag, x) in [
-        ("smooth", smooth.clone()),
-        (
-            "ties",
-            values(N, 22, 1.0)
-                .iter()
-                .map(|v| (v * 2.0).round() / 2.0)
-                .collect(),
-        ),
-    ] {
-        let x = Tensor::new(SHAPE.to_vec(), x).unwrap();
-        let (a, b) = (fast.forward(&x).unwrap(), portable.forward(&x).unwrap());
-        for (g, w) in a.iter().zip(&b) {
-            let w: Vec<f64> = w.data.iter().map(|&v| v as f64).collect();
-            let e = rel_err(&g.data, &w);
-            assert!(e < 1e-5, "{tag}: forward, relative error {e:.3e}");
+}
+
+#[test]
+fn every_kernel_set_matches_f64_on_the_block_graph() {
+    let dir = tmpdir("kernels");
+    check_every_kernel_set(&block_graph(dir.path()), &SHAPE, 20);
+}
+
+#[test]
+fn every_kernel_set_matches_f64_on_the_edge_graph() {
+    let dir = tmpdir("edges");
+    let path = edge_graph(dir.path());
+    let net = NativeNetwork::load(&path).unwrap();
+    // The graph must reach the cases it is for: depthwise convolutions carrying an activation,
+    // one with a residual too, and a head of one pixel.
+    let dw: Vec<&plan::Conv> = net
+        .plan
+        .ops
+        .iter()
+        .filter_map(|op| match op {
+            plan::Op::Conv(c) if c.kind == plan::ConvKind::Depthwise => Some(&**c),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(dw.len(), 3, "{}", net.op_summary());
+    assert!(dw.iter().all(|c| c.act.is_some()), "{}", net.op_summary());
+    assert!(dw.iter().any(|c| c.res.is_some()), "{}", net.op_summary());
+    for seed in [30, 40] {
+        check_every_kernel_set(&path, &EDGE_SHAPE, seed);
+    }
+}
+
+/// Max-pool tangents on every kernel set against the rule computed here: each window's output
+/// takes the mean of the tangents at its maxima. Distinct values take the kernels' selection
+/// masks; a quantised input has ties, which fall back to shared weights.
+#[test]
+fn every_kernel_set_pools_tangents_by_the_tie_rule() {
+    const S: [usize; 4] = [1, 4, 6, 20];
+    let dir = tmpdir("pool");
+    let mut b = Builder::new(&S.map(|d| d as i64));
+    b.add(node(
+        "Transpose",
+        &["image"],
+        "nchw",
+        vec![attr_ints("perm", &[0, 3, 1, 2])],
+    ));
+    let pool = vec![
+        attr_ints("kernel_shape", &[2, 2]),
+        attr_ints("strides", &[2, 2]),
+    ];
+    b.add(node("MaxPool", &["nchw"], "mp", pool));
+    b.add(node(
+        "Transpose",
+        &["mp"],
+        "out",
+        vec![attr_ints("perm", &[0, 2, 3, 1])],
+    ));
+    let path = b.write(&[("out", &[1, 2, 3, 20][..])], dir.path());
+    let n: usize = S.iter().product();
+    let (p, c) = (3, S[3]);
+    let t = values(p * n, 51, 1.0);
+    let tangents = Tensor::new(vec![p, 4, 6, 20], t.clone()).unwrap();
+    let distinct = values(n, 50, 1.0);
+    let ties: Vec<f32> = distinct.iter().map(|v| (v * 1.5).round()).collect();
+    let at = |y: usize, x: usize, ch: usize| (y * S[2] + x) * c + ch;
+    for (tag, xv) in [("distinct", &distinct), ("ties", &ties)] {
+        let mut want = vec![0.0f64; p * 2 * 3 * c];
+        let mut tied = 0;
+        for k in 0..p {
+            let tk = &t[k * n..(k + 1) * n];
+            for (oy, ox, ch) in
+                (0..2).flat_map(|y| (0..3).flat_map(move |x| (0..c).map(move |ch| (y, x, ch))))
+            {
+                let win: Vec<usize> = (0..4)
+                    .map(|i| at(2 * oy + i / 2, 2 * ox + i % 2, ch))
+                    .collect();
+                let m = win.iter().map(|&i| xv[i]).fold(f32::NEG_INFINITY, f32::max);
+                let hits: Vec<usize> = win.into_iter().filter(|&i| xv[i] == m).collect();
+                tied += (hits.len() > 1) as usize;
+                want[k * 6 * c + (oy * 3 + ox) * c + ch] =
+                    hits.iter().map(|&i| tk[i] as f64).sum::<f64>() / hits.len() as f64;
+            }
         }
-        let (a, b) = (
-            fast.jvp(&x, &tangents).unwrap(),
-            portable.jvp(&x, &tangents).unwrap(),
-        );
+        assert_eq!(tied > 0, tag == "ties", "{tag}: {tied} tied windows");
+        let x = Tensor::new(S.to_vec(), xv.clone()).unwrap();
+        for net in on_every_kernel_set(&path) {
+            let j = net.jvp(&x, &tangents).unwrap();
+            let e = rel_err(&j.tangents[0].data, &want);
+            assert!(
+                e < 1e-6,
+                "{} {tag}: relative error {e:.3e}",
+                net.kernels().name()
+            );
+        }
+    }
+}
+
+#[test]
+fn kernel_sets_parse_and_refuse_what_the_cpu_lacks() {
+    assert_eq!("AVX2".parse::<Kernels>(), Ok(Kernels::Avx2));
+    assert_eq!(" avx-512 ".parse::<Kernels>(), Ok(Kernels::Avx512));
+    assert_eq!("portable".parse::<Kernels>(), Ok(Kernels::Portable));
+    let e = "sse2".parse::<Kernels>().unwrap_err();
+    assert!(e.contains(KERNELS_ENV) && e.contains("sse2"), "{e}");
+    let have = Kernels::available();
+    assert_eq!(have.last(), Some(&Kernels::Portable));
+    assert_eq!(have[0], Kernels::best());
+    #[cfg(target_arch = "x86_64")]
+    {
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        assert_eq!(have.contains(&Kernels::Avx2), avx2);
         assert_eq!(
-            a.outputs,
-            fast.forward(&x).unwrap(),
-            "{tag}: the JVP's primal"
+            have.contains(&Kernels::Avx512),
+            std::is_x86_feature_detected!("avx512f")
         );
-        for (g, w) in a.tangents.iter().zip(&b.tangents) {
-            assert_eq!(g.shape, w.shape);
-            let w: Vec<f64> = w.data.iter().map(|&v| v as f64).collect();
-            let e = rel_err(&g.data, &w);
-            assert!(e < 1e-5, "{tag}: tangents, relative error {e:.3e}");
+    }
+    let dir = tmpdir("sets");
+    let path = block_graph(dir.path());
+    for k in Kernels::ALL {
+        match NativeNetwork::load(&path).unwrap().with_kernels(k) {
+            Ok(net) => {
+                assert!(have.contains(&k));
+                assert_eq!(net.kernels(), k);
+            }
+            Err(e) => {
+                assert!(!have.contains(&k), "{e}");
+                let msg = e.to_string();
+                assert!(msg.contains(k.name()) && msg.contains("portable"), "{msg}");
+            }
         }
     }
 }
