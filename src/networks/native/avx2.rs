@@ -306,17 +306,25 @@ unsafe fn tile<const MR: usize, const NV: usize, const PART: bool>(
     }
     // The epilogue, in registers.
     let q0 = r * g.ow + ox;
-    // Gate pixels, wrapping at the entry's end (a tile may straddle two entries).
-    let mut gq = [0usize; MR];
+    // Per pixel, the offset of its outputs (and residuals) and of its gate's values; gate
+    // pixels wrap at the entry's end (a tile may straddle two entries). With one entry per
+    // call, as the JVP's lanes run, the wrap never happens and needs no division.
+    let mut yo = [0usize; MR];
+    let mut go = [0usize; MR];
+    let mut gw = [0usize; MR];
     let nvt = g.oc.div_ceil(16);
-    if !matches!(epi.gate, Gate::Own) {
-        let mut at = q0 % epi.per_entry;
-        for slot in gq.iter_mut() {
-            *slot = at;
-            at += 1;
-            if at == epi.per_entry {
-                at = 0;
-            }
+    let mut at = if matches!(epi.gate, Gate::Own) || q0 < epi.per_entry {
+        q0
+    } else {
+        q0 % epi.per_entry
+    };
+    for p in 0..MR {
+        yo[p] = (q0 + p) * g.oc + oc0;
+        go[p] = at * g.oc + oc0;
+        gw[p] = at * nvt;
+        at += 1;
+        if at == epi.per_entry {
+            at = 0;
         }
     }
     let zero = _mm256_setzero_ps();
@@ -337,29 +345,28 @@ unsafe fn tile<const MR: usize, const NV: usize, const PART: bool>(
             None => None,
         };
         for p in 0..MR {
-            let q = q0 + p;
             let mut val = acc[p][v];
             if let Some(b) = bias {
                 val = _mm256_add_ps(val, b);
             }
             if let Some(res) = epi.res {
-                val = _mm256_add_ps(val, ld!(res.as_ptr().wrapping_add(q * g.oc + c), v));
+                val = _mm256_add_ps(val, ld!(res.as_ptr().wrapping_add(yo[p] + 8 * v), v));
             }
             if let Some((pos, neg)) = gains {
                 let positive = match epi.gate {
-                    // c is a multiple of 8: its byte of the 16-channel word.
+                    // Channel c is a multiple of 8: its byte of its 16-channel word.
                     Gate::Bits(bits) => {
-                        bit_lanes(((bits[gq[p] * nvt + c / 16] >> (c % 16)) & 0xff) as u32)
+                        bit_lanes(((bits[gw[p] + c / 16] >> (c % 16)) & 0xff) as u32)
                     }
                     Gate::Floats(z) => {
-                        let zv = ld!(z.as_ptr().wrapping_add(gq[p] * g.oc + c), v);
+                        let zv = ld!(z.as_ptr().wrapping_add(go[p] + 8 * v), v);
                         _mm256_cmp_ps::<_CMP_GT_OQ>(zv, zero)
                     }
                     Gate::Own => _mm256_cmp_ps::<_CMP_GT_OQ>(val, zero),
                 };
                 val = _mm256_mul_ps(val, _mm256_blendv_ps(neg, pos, positive));
             }
-            let out = y.wrapping_add(q * g.oc + c);
+            let out = y.wrapping_add(yo[p] + 8 * v);
             if PART {
                 unsafe { _mm256_maskstore_ps(out, mask[v], val) };
             } else {
@@ -626,6 +633,57 @@ unsafe fn pool_masks_imp(pool: &Pool, x: &[f32], y: &[f32], out: &mut [u16]) -> 
     unique
 }
 
+/// Max-pool forward: y [b, out] from x [b, in].
+pub(crate) fn pool_forward(pool: &Pool, x: &[f32], y: &mut [f32], b: usize) {
+    let (c, kk) = (pool.c, pool.kh * pool.kw);
+    let (in_len, row) = (pool.ih * pool.iw * c, pool.ow * c);
+    assert!(x.len() >= b * in_len && y.len() >= b * pool.oh * row);
+    assert!(pool.oh * pool.kh <= pool.ih && pool.ow * pool.kw <= pool.iw);
+    let rows = b * pool.oh;
+    let yp = SendPtr(y.as_mut_ptr());
+    split(rows, 1, 1, rows * row * kk, |rs, _, gs| {
+        if gs.is_empty() {
+            return;
+        }
+        for r in rs {
+            let (e, oy) = (r / pool.oh, r % pool.oh);
+            // SAFETY: bounded by the asserts above; each task writes its own rows.
+            unsafe { pool_row(pool, x.as_ptr().add(e * in_len), oy, yp.get().add(r * row)) }
+        }
+    });
+}
+
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pool_row(pool: &Pool, xe: *const f32, oy: usize, out: *mut f32) {
+    let c = pool.c;
+    for ox in 0..pool.ow {
+        for c0 in (0..c).step_by(8) {
+            let m = lanes(c - c0);
+            let full = c - c0 >= 8;
+            let mut acc = _mm256_set1_ps(f32::NEG_INFINITY);
+            for ky in 0..pool.kh {
+                let at = ((oy * pool.kh + ky) * pool.iw + ox * pool.kw) * c + c0;
+                let mut src = xe.wrapping_add(at);
+                for _ in 0..pool.kw {
+                    let v = if full {
+                        rd!(src)
+                    } else {
+                        unsafe { _mm256_maskload_ps(src, m) }
+                    };
+                    acc = _mm256_max_ps(acc, v);
+                    src = src.wrapping_add(c);
+                }
+            }
+            let o = out.wrapping_add(ox * c + c0);
+            if full {
+                wr!(o, acc);
+            } else {
+                unsafe { _mm256_maskstore_ps(o, m, acc) };
+            }
+        }
+    }
+}
+
 /// Max-pool tangents [b, out] from tangents [b, in] and tie-free [`pool_masks`].
 pub(crate) fn pool_tangent(pool: &Pool, masks: &[u16], tx: &[f32], ty: &mut [f32], b: usize) {
     let (c, kk) = (pool.c, pool.kh * pool.kw);
@@ -674,7 +732,12 @@ unsafe fn pool_tangent_row(pool: &Pool, masks: &[u16], te: *const f32, oy: usize
                     acc = _mm256_blendv_ps(acc, tv, hit);
                 }
             }
-            unsafe { _mm256_maskstore_ps(out.add(ox * c + c0), lanes(c - c0), acc) };
+            let o = out.wrapping_add(ox * c + c0);
+            if c - c0 >= 8 {
+                wr!(o, acc);
+            } else {
+                unsafe { _mm256_maskstore_ps(o, lanes(c - c0), acc) };
+            }
         }
     }
 }

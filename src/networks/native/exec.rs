@@ -165,7 +165,7 @@ fn primal(op: &Op, ws: &mut Workspace, pre_activation: bool) {
     let mut y = take(&mut ws.prim, op.output(), len);
     let ys = &mut y[..len];
     if let Some((x, pool)) = pool_of(op) {
-        pool.forward(&ws.prim[x], ys, 1);
+        kernels::pool_forward(ws.kernels, &pool, &ws.prim[x], ys, 1);
     } else if let Op::Conv(cv) = op {
         let epi = kernels::Epilogue {
             bias: Some(&cv.bias),
@@ -224,15 +224,27 @@ pub(crate) fn forward_timed(
     let mut input = take(&mut ws.prim, plan.input_slot, n);
     input[..n].copy_from_slice(x);
     ws.prim[plan.input_slot] = input;
-    for (i, op) in plan.ops.iter().enumerate() {
-        let start = std::time::Instant::now();
-        primal(op, ws, false);
-        done(i, start.elapsed().as_secs_f64());
-    }
+    with_team(ws.kernels, || {
+        for (i, op) in plan.ops.iter().enumerate() {
+            let start = std::time::Instant::now();
+            primal(op, ws, false);
+            done(i, start.elapsed().as_secs_f64());
+        }
+    });
     plan.outputs
         .iter()
         .map(|o| ws.prim[o.slot][..o.shape.iter().product::<usize>()].to_vec())
         .collect()
+}
+
+/// Runs one primal pass: the hand-written kernels split their ops over the spinning team
+/// (everything else then stays on this thread); the portable ones keep rayon's pool.
+fn with_team<R>(kernels: Kernels, f: impl FnOnce() -> R) -> R {
+    if kernels == Kernels::Portable {
+        f()
+    } else {
+        super::team::lead(|| kernels::serial(f))
+    }
 }
 
 /// The forward pass and the P tangents' directional derivatives.
@@ -279,45 +291,47 @@ pub(crate) fn jvp_timed(
     if ws.gates.len() < plan.ops.len() {
         ws.gates.resize(plan.ops.len(), Gate::default());
     }
-    for (i, op) in plan.ops.iter().enumerate() {
-        let start = std::time::Instant::now();
-        let act = activation(op);
-        // Primal up to the activation: z, whose signs give the tangents' gains.
-        primal(op, ws, act.is_some());
-        let len = out_len(op);
-        let gate = &mut ws.gates[i];
-        gate.kind = GateKind::None;
-        if let Some((x, pool)) = pool_of(op) {
-            if kernels::pool_masks(
-                ws.kernels,
-                &pool,
-                &ws.prim[x],
-                &ws.prim[op.output()],
-                &mut gate.bits,
-            ) {
-                gate.kind = GateKind::Masks;
+    with_team(ws.kernels, || {
+        for (i, op) in plan.ops.iter().enumerate() {
+            let start = std::time::Instant::now();
+            let act = activation(op);
+            // Primal up to the activation: z, whose signs give the tangents' gains.
+            primal(op, ws, act.is_some());
+            let len = out_len(op);
+            let gate = &mut ws.gates[i];
+            gate.kind = GateKind::None;
+            if let Some((x, pool)) = pool_of(op) {
+                if kernels::pool_masks(
+                    ws.kernels,
+                    &pool,
+                    &ws.prim[x],
+                    &ws.prim[op.output()],
+                    &mut gate.bits,
+                ) {
+                    gate.kind = GateKind::Masks;
+                }
+                if gate.kind == GateKind::None {
+                    pool.shares(&ws.prim[x], &ws.prim[op.output()], &mut gate.f);
+                    gate.kind = GateKind::Shares;
+                }
+            } else if let Some(a) = act {
+                let z = &ws.prim[op.output()][..len];
+                // Bits where the kernels read them; the portable ones keep the floats.
+                if ws.kernels != Kernels::Portable && matches!(op, Op::Conv(_)) {
+                    kernels::sign_bits(ws.kernels, z, channels(op), &mut gate.bits);
+                    gate.kind = GateKind::Bits;
+                }
+                if gate.kind == GateKind::None {
+                    gate.f.clear();
+                    gate.f.extend_from_slice(z);
+                    gate.kind = GateKind::Sign;
+                }
+                let y = &mut ws.prim[op.output()][..len];
+                kernels::primal_epilogue(y, channels(op), None, None, Some(a));
             }
-            if gate.kind == GateKind::None {
-                pool.shares(&ws.prim[x], &ws.prim[op.output()], &mut gate.f);
-                gate.kind = GateKind::Shares;
-            }
-        } else if let Some(a) = act {
-            let z = &ws.prim[op.output()][..len];
-            // Bits where the kernels read them; the portable ones keep the floats.
-            if ws.kernels != Kernels::Portable && matches!(op, Op::Conv(_)) {
-                kernels::sign_bits(ws.kernels, z, channels(op), &mut gate.bits);
-                gate.kind = GateKind::Bits;
-            }
-            if gate.kind == GateKind::None {
-                gate.f.clear();
-                gate.f.extend_from_slice(z);
-                gate.kind = GateKind::Sign;
-            }
-            let y = &mut ws.prim[op.output()][..len];
-            kernels::primal_epilogue(y, channels(op), None, None, Some(a));
+            seconds[i] += start.elapsed().as_secs_f64();
         }
-        seconds[i] += start.elapsed().as_secs_f64();
-    }
+    });
     let outs: Vec<Vec<f32>> = plan
         .outputs
         .iter()

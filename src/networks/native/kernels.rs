@@ -544,6 +544,16 @@ pub(crate) fn pool_masks(
     }
 }
 
+/// Max-pool forward on the kernel set (the AVX-512 set uses the portable loop, which the
+/// compiler vectorises for it).
+pub(crate) fn pool_forward(kernels: Kernels, pool: &Pool, x: &[f32], y: &mut [f32], b: usize) {
+    match kernels {
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx2 => super::avx2::pool_forward(pool, x, y, b),
+        _ => pool.forward(x, y, b),
+    }
+}
+
 /// Max-pool tangents [b, out] from tangents [b, in] and tie-free [`pool_masks`].
 pub(crate) fn pool_tangent(
     kernels: Kernels,

@@ -14,6 +14,7 @@ mod avx512;
 mod exec;
 mod kernels;
 mod plan;
+mod team;
 #[cfg(target_arch = "x86_64")]
 mod tiling;
 

@@ -59,7 +59,8 @@ impl SendPtr {
 }
 
 /// Runs `f(rows, pixels, vector groups)` over the output, split over the threads in bands of
-/// rows, else of pixels within the row, else of output-channel groups.
+/// rows, else of pixels within the row, else of output-channel groups: over the spinning team
+/// when the calling thread leads one ([`super::team`]), else over rayon's pool.
 pub(super) fn split(
     rows: usize,
     ow: usize,
@@ -67,20 +68,26 @@ pub(super) fn split(
     fmas: usize,
     f: impl Fn(std::ops::Range<usize>, std::ops::Range<usize>, std::ops::Range<usize>) + Sync,
 ) {
-    let threads = super::kernels::threads();
+    let team = super::team::members();
+    let threads = if team > 1 {
+        team
+    } else {
+        super::kernels::threads()
+    };
     if threads <= 1 || fmas < PAR_FMAS {
         return f(0..rows, 0..ow, 0..groups);
     }
-    let parts = if fmas >= 16 * PAR_FMAS {
-        2 * threads
-    } else {
-        threads
+    // The team claims bands as members come free, so more of them even out a late member.
+    let parts = match (team > 1, fmas >= 16 * PAR_FMAS) {
+        (true, true) => 4 * threads,
+        (true, false) | (false, true) => 2 * threads,
+        (false, false) => threads,
     };
     let band = |n: usize, align: usize, i: usize| {
         let per = n.div_ceil(parts).div_ceil(align) * align;
         (i * per).min(n)..((i + 1) * per).min(n)
     };
-    (0..parts).into_par_iter().for_each(|i| {
+    let part = |i: usize| {
         if rows >= parts {
             f(band(rows, 1, i), 0..ow, 0..groups)
         } else if ow >= 16 * parts {
@@ -90,5 +97,19 @@ pub(super) fn split(
         } else {
             f(0..rows, 0..ow, band(groups, 1, i))
         }
-    });
+    };
+    if team > 1 {
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        super::team::run(&|_| {
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= parts {
+                    break;
+                }
+                part(i);
+            }
+        });
+    } else {
+        (0..parts).into_par_iter().for_each(part);
+    }
 }
