@@ -99,16 +99,7 @@ pub(super) fn split(
         }
     };
     if team > 1 {
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        super::team::run(&|_| {
-            loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if i >= parts {
-                    break;
-                }
-                part(i);
-            }
-        });
+        super::team::run(parts, &part);
     } else {
         (0..parts).into_par_iter().for_each(part);
     }
