@@ -63,13 +63,29 @@ fn lanes(n: usize) -> __m256i {
     )
 }
 
+/// Per byte, the lanes whose bit is set (lane i: bit i) as an all-ones/all-zeros mask: one
+/// load per vector of tangents where computing it takes five instructions.
+static BIT_LANES: [[u32; 8]; 256] = {
+    let mut t = [[0u32; 8]; 256];
+    let mut b = 0;
+    while b < 256 {
+        let mut i = 0;
+        while i < 8 {
+            if b >> i & 1 != 0 {
+                t[b][i] = u32::MAX;
+            }
+            i += 1;
+        }
+        b += 1;
+    }
+    t
+};
+
 /// The lanes whose bit is set in `byte` (lane i: bit i), as a blend mask.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn bit_lanes(byte: u32) -> __m256 {
-    let sel = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-    let hit = _mm256_and_si256(_mm256_set1_epi32(byte as i32), sel);
-    _mm256_castsi256_ps(_mm256_cmpeq_epi32(hit, sel))
+    rd!(BIT_LANES[(byte & 0xff) as usize].as_ptr())
 }
 
 /// Vectors of 8 output channels per tile: 2 (tiles of 6 pixels) or 1 (12 pixels); 8 vectors of
