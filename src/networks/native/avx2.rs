@@ -185,7 +185,7 @@ unsafe fn conv_row(
         // still has that many independent accumulator chains).
         macro_rules! run {
             ($mr:literal, $nv:literal, $part:literal; $($k:literal)*) => {{
-                while ox + $mr <= pxs.end {
+                while pxs.end - ox >= $mr {
                     // SAFETY: as in `conv`.
                     unsafe { tile::<$mr, $nv, $part>(xe, g, oy, r, ox, oc0, w, y, epi) };
                     ox += $mr;
@@ -349,10 +349,13 @@ unsafe fn tile<const MR: usize, const NV: usize, const PART: bool>(
         if PART && c >= g.oc {
             break;
         }
+        // Matches, not Option::map: the loads must stay in this function's AVX2 context.
+        #[allow(clippy::manual_map)]
         let bias = match epi.bias {
             Some(b) => Some(ld!(b.as_ptr().wrapping_add(c), v)),
             None => None,
         };
+        #[allow(clippy::manual_map)]
         let gains = match epi.act {
             Some(a) => Some((
                 ld!(a.pos.as_ptr().wrapping_add(c), v),
