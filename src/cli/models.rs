@@ -215,8 +215,10 @@ fn bench(
         }
         _ => Kernels::available(),
     };
-    let runs = std::iter::once((EngineKind::Tract, None))
-        .chain(sets.into_iter().map(|k| (EngineKind::Native, Some(k))));
+    let runs = sets
+        .into_iter()
+        .map(|k| (EngineKind::Native, Some(k)))
+        .chain(std::iter::once((EngineKind::Tract, None)));
     for (kind, kernels) in runs {
         let mut net = Network::from_files_with(&files.onnx, &files.jvp, kind)?;
         if net.engine() != kind {

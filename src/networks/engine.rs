@@ -399,9 +399,15 @@ impl Network {
 }
 
 fn plain(a: ArrayViewD<f32>) -> super::tensor::Tensor {
+    // A memcpy where the view is contiguous: ndarray's element iterator over dynamic
+    // dimensions took 0.5-1 ms for FaceMesh's 110,592 input values, as long as the network.
+    let data = match a.as_slice() {
+        Some(s) => s.to_vec(),
+        None => a.iter().copied().collect(),
+    };
     super::tensor::Tensor {
         shape: a.shape().to_vec(),
-        data: a.iter().copied().collect(),
+        data,
     }
 }
 
