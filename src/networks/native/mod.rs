@@ -375,7 +375,22 @@ impl TensorEngine for NativeNetwork {
     }
     fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>, EngineError> {
         self.check_input(x)?;
-        let outs = self.with_workspace(|ws| exec::forward(&self.plan, ws, &x.data));
+        let outs = if self.kernels == Kernels::Portable {
+            self.with_workspace(|ws| exec::forward(&self.plan, ws, &x.data))
+        } else {
+            // The hand-written kernels' forward runs on the spinning team led by this thread:
+            // handing it to rayon's pool would only add a wake-up, and the woken idle worker
+            // would spin against the team's helper for the other core.
+            let mut ws = self
+                .pool
+                .lock()
+                .expect("workspace pool")
+                .pop()
+                .unwrap_or_else(|| exec::Workspace::new(self.plan.slot_len.len(), self.kernels));
+            let outs = exec::forward(&self.plan, &mut ws, &x.data);
+            self.pool.lock().expect("workspace pool").push(ws);
+            outs
+        };
         Ok(outs
             .into_iter()
             .zip(&self.plan.outputs)
