@@ -163,8 +163,16 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
         .collect();
     assert_eq!(
         stages,
-        ["rigid", "jaw_open", "expression"],
-        "frame 4 is warm"
+        [
+            "rigid",
+            "jaw_open",
+            "photometric_8",
+            "photometric_4",
+            "photometric_2",
+            "photometric_1",
+            "expression"
+        ],
+        "frame 4 is warm, with a fitted appearance"
     );
     let weights = std::fs::read_to_string(run.join("weights.csv")).unwrap();
     assert!(weights.starts_with("frame,jaw_rx") && weights.contains("smile_L"));
