@@ -109,6 +109,7 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
         run.to_str().unwrap(),
         "--overlays",
         "4",
+        "--photometric",
     ]);
     println!(
         "stereo solve of {FRAMES} frames: {:.1} s",

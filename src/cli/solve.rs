@@ -55,10 +55,10 @@ pub struct SolveArgs {
     /// The Dogleg's initial trust-region radius (Jacobi-scaled units).
     #[arg(long)]
     trust_radius: Option<f64>,
-    /// Leave out the photometric stage (head and jaw from the pixels once the appearance is
-    /// fitted): landmarks only, as in the paper.
+    /// Add the photometric stages (head and jaw from the pixels once the appearance is fitted,
+    /// docs/pipeline.md); without, landmarks only, as in the paper.
     #[arg(long)]
-    no_photometric: bool,
+    photometric: bool,
     /// Near-neutral frames the appearance is fitted on together.
     #[arg(long)]
     appearance_frames: Option<usize>,
@@ -117,7 +117,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         }
         settings.stages.initial_trust_radius = r;
     }
-    settings.stages.photometric = !args.no_photometric;
+    settings.stages.photometric = args.photometric;
     if let Some(n) = args.appearance_frames {
         if n == 0 {
             bail!("--appearance-frames must be at least 1");

@@ -32,6 +32,9 @@ use crate::render::{
 use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
 use crate::solver::{CostFunction, Loss};
 
+/// Residuals and, per parameter block asked for, the row-major `residuals x size` Jacobian.
+pub type PhotometricEval = (Vec<f64>, Vec<Option<Vec<f64>>>);
+
 /// The photometric energy of one camera at one frame as a solver residual block.
 pub struct PhotometricBlock {
     rig: Arc<Rig>,
@@ -187,7 +190,7 @@ impl PhotometricBlock {
         &self,
         parameters: &[&[f64]],
         want: &[bool],
-    ) -> Result<(Vec<f64>, Vec<Option<Vec<f64>>>), EnergyError> {
+    ) -> Result<PhotometricEval, EnergyError> {
         let invalid = |message: String| EnergyError::Invalid {
             camera: self.label.0.clone(),
             frame: self.label.1,

@@ -99,7 +99,9 @@ pub struct StageSettings {
     pub iteration_scale: f64,
     /// The Dogleg's initial trust-region radius, in Jacobi-scaled units.
     pub initial_trust_radius: f64,
-    /// Run the photometric stages (where the appearance is fitted).
+    /// Run the photometric stages (where the appearance is fitted). Off by default: on the
+    /// 24-frame shoot of docs/accuracy.md they lowered the median error but lost the track on
+    /// the second half of the shoot.
     pub photometric: bool,
     /// Linear-light colour difference worth one unit of photometric residual.
     pub photometric_sigma: f64,
@@ -122,7 +124,7 @@ impl Default for StageSettings {
             function_tolerance: 1e-4,
             iteration_scale: 1.0,
             initial_trust_radius: 1.0,
-            photometric: true,
+            photometric: false,
             photometric_sigma: 0.02,
             photometric_huber: 2.0,
             photometric_trust_radius: 1e3,
