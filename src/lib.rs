@@ -14,6 +14,7 @@ pub use facesolve_cameras as cameras;
 // Benchmark problems for `facesolve bench` and the solver's tests; not the library's surface.
 #[doc(hidden)]
 pub mod bench;
+pub mod calibcheck;
 pub mod energies;
 pub mod logging;
 pub mod mesh;

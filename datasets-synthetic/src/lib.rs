@@ -15,6 +15,7 @@ pub mod actor;
 pub mod albedo;
 pub mod cameras;
 pub mod check;
+pub mod knock;
 pub mod performance;
 pub mod plates;
 pub mod truth;
@@ -126,6 +127,8 @@ pub struct SynthOptions {
     /// The actor's albedo: the texture from the photograph (needs the photo and the models, see
     /// `albedo.rs`), or the rig's per-vertex colours.
     pub photo_albedo: bool,
+    /// A camera knocked during the shoot (`--knock`), `None` for a steady rig.
+    pub knock: Option<knock::KnockSpec>,
 }
 
 impl SynthOptions {
@@ -142,6 +145,7 @@ impl SynthOptions {
             plate_subdivisions: 1,
             noise: true,
             photo_albedo: true,
+            knock: None,
         }
     }
 
@@ -161,6 +165,17 @@ impl SynthOptions {
         }
         if !(self.fps > 0.0 && self.fps.is_finite()) {
             return bad("fps must be positive");
+        }
+        if let Some(k) = &self.knock {
+            let last = self.first_frame + self.frames as i64 - 1;
+            if let Some(f) = k.frame
+                && !(self.first_frame..=last).contains(&f)
+            {
+                return Err(SynthError::Options(format!(
+                    "--knock frame {f} is outside the shoot's frames {}-{last}",
+                    self.first_frame
+                )));
+            }
         }
         Ok(())
     }
@@ -187,6 +202,9 @@ pub struct Generator {
     topology_with_hand: MeshTopology,
     /// `None`: the same as `albedo` (a texture, which the hand's UVs index).
     albedo_with_hand: Option<Albedo>,
+    /// The knocked camera: its index, the knock, and its plate pipeline through the knocked
+    /// pose (the written model keeps the calibrated one).
+    knocked: Option<(usize, knock::KnockTruth, PlateCamera)>,
 }
 
 /// Per-vertex colour of the hand when the actor has no photo texture.
@@ -240,6 +258,37 @@ impl Generator {
                 )
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let knocked = match &options.knock {
+            None => None,
+            Some(spec) => {
+                let i = cams
+                    .iter()
+                    .position(|c| c.name == spec.camera)
+                    .ok_or_else(|| {
+                        SynthError::Options(format!(
+                            "--knock names camera '{}'; the {} preset has {}",
+                            spec.camera,
+                            options.preset.name(),
+                            cams.iter()
+                                .map(|c| c.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ))
+                    })?;
+                let truth = knock::KnockTruth::seeded(spec, options.seed, options.first_frame);
+                let mut model = cams[i].model.clone();
+                model.rt_cam_ref = truth.transform().compose(&model.rt_cam_ref);
+                let pc = PlateCamera::new(
+                    &spec.camera,
+                    model,
+                    options.supersample,
+                    cams[i].photometry,
+                    &staging.ref_from_staging,
+                    wall,
+                )?;
+                Some((i, truth, pc))
+            }
+        };
         let last = options.first_frame + options.frames as i64 - 1;
         let performance = Performance::new(
             options.seed,
@@ -279,6 +328,7 @@ impl Generator {
             topology: MeshTopology::new(plate_rig.triangles()),
             topology_with_hand: MeshTopology::new(&with_hand),
             albedo_with_hand,
+            knocked,
             hand,
             cameras: cams,
             performance,
@@ -292,6 +342,20 @@ impl Generator {
 
     pub fn frames(&self) -> std::ops::RangeInclusive<i64> {
         self.performance.first..=self.performance.last
+    }
+
+    /// The plate pipeline camera `cam` renders `frame` through: the knocked one from the
+    /// knock's frame on, else the calibrated one.
+    pub fn plate_camera(&self, cam: usize, frame: i64) -> &PlateCamera {
+        match &self.knocked {
+            Some((i, k, pc)) if *i == cam && frame >= k.frame => pc,
+            _ => &self.cameras[cam],
+        }
+    }
+
+    /// The knock applied, if any.
+    pub fn knock(&self) -> Option<&knock::KnockTruth> {
+        self.knocked.as_ref().map(|(_, k, _)| k)
     }
 
     /// Ground-truth parameters at a (fractional) frame, head pose in the reference frame.
@@ -380,7 +444,7 @@ impl Generator {
         frame: i64,
         meshes: &[TriangleMesh],
     ) -> Result<(RgbImage, Option<Render>), SynthError> {
-        let c = &self.cameras[cam];
+        let c = self.plate_camera(cam, frame);
         let ev = self.performance.events(frame);
         let lighting = plates::plate_lighting(&self.ref_from_staging, ev.relit);
         let renderer = Renderer::new(c.hi, RenderOptions::default());
@@ -429,7 +493,7 @@ impl Generator {
         frame: i64,
         meshes: &[TriangleMesh],
     ) -> Result<LinearImage, SynthError> {
-        let c = &self.cameras[cam];
+        let c = self.plate_camera(cam, frame);
         let (hi, _) = self.render_hi_from(cam, frame, meshes)?;
         let img = c.resample(&hi);
         let (w, h) = c.model.imager_size;
@@ -526,6 +590,9 @@ impl Generator {
             camera: entries,
         };
         manifest.write(&out.join("shoot.toml"))?;
+        if let Some(k) = self.knock() {
+            k.write(&out.join("knock.json"))?;
+        }
         Ok(())
     }
 

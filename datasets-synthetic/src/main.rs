@@ -44,6 +44,11 @@ struct Args {
     /// find the face, on the non-occluded and on the occluded frames (issue 6's detection bar).
     #[arg(long)]
     check_detection: bool,
+    /// Knock a camera: from FRAME on (the whole shoot without @FRAME) CAM's plates are rendered
+    /// through a camera rotated DEG degrees about a seeded axis and shifted MM millimetres,
+    /// while its .cameramodel keeps the calibrated pose. The truth goes to knock.json.
+    #[arg(long, value_name = "CAM:DEG:MM[@FRAME]")]
+    knock: Option<String>,
     /// Output directory (created).
     #[arg(long)]
     out: PathBuf,
@@ -75,6 +80,11 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     o.noise = !a.no_noise;
     o.photo_albedo = !a.vertex_albedo;
+    o.knock = a
+        .knock
+        .as_deref()
+        .map(facesolve_synthetic::knock::KnockSpec::parse)
+        .transpose()?;
     let t0 = Instant::now();
     let g = Generator::new(o)?;
     let bar = facesolve::progress::bar(a.frames as u64, "frames");

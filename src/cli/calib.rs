@@ -98,6 +98,9 @@ pub enum CalibCommand {
         #[arg(long, value_parser = parse_pair, default_value = "0.4,3.0")]
         depth: (f64, f64),
     },
+    /// Check the calibration against the shoot's own footage, the face as the target: finds a
+    /// camera knocked during the shoot, the frame it moved at and its extrinsic correction.
+    Check(CheckArgs),
     /// Project 3-D points (CSV with header x,y,z) to pixels (CSV u,v on stdout).
     Project {
         camera: PathBuf,
@@ -129,6 +132,34 @@ pub enum CalibCommand {
         #[arg(long)]
         camera_out: Option<PathBuf>,
     },
+}
+
+/// `facesolve calib check`'s arguments (docs/calib-check.md).
+#[derive(clap::Args)]
+pub struct CheckArgs {
+    /// The shoot's manifest (docs/shoot.md).
+    shoot: PathBuf,
+    /// Output directory: check.json, check.md, residuals.png, vectors_CAM.png and a
+    /// CAM.corrected.cameramodel per moved camera.
+    #[arg(long)]
+    out: PathBuf,
+    /// Cameras to check, comma-separated (at least two) [default: all of the manifest's].
+    #[arg(long, value_delimiter = ',')]
+    cameras: Option<Vec<String>>,
+    /// Inclusive frame range `A-B` [default: the manifest's].
+    #[arg(long, value_parser = super::solve::parse_range)]
+    frames: Option<(i64, i64)>,
+    /// Run directory whose observations/ to read and add to, e.g. a `facesolve solve` run
+    /// [default: OUT].
+    #[arg(long)]
+    observations: Option<PathBuf>,
+    /// A step of a camera's held-out residual median above this many normalised pixels (the
+    /// face scaled to a 100 px eye distance) is a move [default: docs/accuracy.md's].
+    #[arg(long)]
+    step_px: Option<f64>,
+    /// ... when it is also this many standard errors of the series' noise.
+    #[arg(long)]
+    score: Option<f64>,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -217,6 +248,7 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
             say!("wrote        {}", page.display());
             Ok(())
         }
+        CalibCommand::Check(args) => check(args),
         CalibCommand::Project {
             camera,
             points,
@@ -287,6 +319,78 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
 }
 
 /// Reads an mrcal `.cameramodel` or OpenCV camera file; the error names the file.
+fn check(a: CheckArgs) -> anyhow::Result<()> {
+    use facesolve::calibcheck::{CheckRequest, analysis::CheckSettings, output::verdict};
+    let mut settings = CheckSettings::default();
+    if let Some(v) = a.step_px {
+        if !(v > 0.0 && v.is_finite()) {
+            bail!("--step-px must be positive, not {v}");
+        }
+        settings.thresholds.step = v;
+    }
+    if let Some(v) = a.score {
+        if !(v > 0.0 && v.is_finite()) {
+            bail!("--score must be positive, not {v}");
+        }
+        settings.thresholds.score = v;
+    }
+    let request = CheckRequest {
+        shoot: a.shoot.clone(),
+        out: a.out.clone(),
+        observations: a.observations,
+        cameras: a.cameras,
+        frames: a.frames,
+        settings,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    let o = facesolve::calibcheck::run(&request)
+        .with_context(|| format!("checking the calibration of {}", a.shoot.display()))?;
+    for c in &o.result.cameras {
+        let corr = c.correction.as_ref().map_or(String::new(), |k| {
+            format!(
+                ", correction {:.3} deg {:.2} mm",
+                k.rotation_deg, k.translation_mm
+            )
+        });
+        say!(
+            "{:8} {:10} residual median {:.2} px, p95 {:.2} px{corr}",
+            c.name,
+            match c.moved_at_frame {
+                Some(f) if c.moved => format!("moved@{f}"),
+                _ => "consistent".into(),
+            },
+            c.reprojection_px.median,
+            c.reprojection_px.p95
+        );
+    }
+    for p in &o.result.pairs {
+        say!(
+            "pair {}-{}: {} (epipolar median {:.2} px)",
+            p.cameras[0],
+            p.cameras[1],
+            if p.consistent {
+                "consistent"
+            } else {
+                "inconsistent"
+            },
+            p.epipolar_median_px
+        );
+    }
+    say!("{}", verdict(&o.result));
+    say!(
+        "observations {:.1} s ({} of {} plates cached), check {:.1} s",
+        o.seconds_observing,
+        o.cached,
+        o.result.frames.len() * o.result.cameras.len(),
+        o.seconds_checking
+    );
+    for p in &o.corrected {
+        say!("wrote        {}", p.display());
+    }
+    say!("wrote        {}", a.out.join("check.json").display());
+    Ok(())
+}
+
 pub fn load_camera(path: &Path) -> anyhow::Result<CameraModel> {
     // The reader's message already names the file (and line) and includes its cause; keeping
     // only the message avoids printing the cause twice.

@@ -57,7 +57,7 @@ pub struct SolveArgs {
     trust_radius: Option<f64>,
 }
 
-fn parse_range(s: &str) -> Result<(i64, i64), String> {
+pub(crate) fn parse_range(s: &str) -> Result<(i64, i64), String> {
     let parse = |x: &str| {
         x.trim()
             .parse::<i64>()

@@ -5,6 +5,7 @@
 //! Data flow, one file per step:
 //! - [`camera`]: a shoot camera, its undistortion and the undistorted pinhole;
 //! - [`cache`]: plate observations (detector, crop, landmark targets) cached in the run;
+//! - [`observe`]: a plate's observation through that cache (shared with `calib check`);
 //! - [`groups`]: the stages' landmark groups, from the rig's jaw weights and regions;
 //! - [`pnp`]: the PnP baseline, which also starts the first frame;
 //! - [`appearance`]: texture and lighting fitted on a near-neutral frame;
@@ -20,6 +21,7 @@ pub mod appearance;
 pub mod cache;
 pub mod camera;
 pub mod groups;
+pub mod observe;
 pub mod overlay;
 pub mod pnp;
 pub mod run;
@@ -35,18 +37,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::energies::{
     Appearance, CropJitter, EnergyError, LandmarkWeights, ObserveOptions, PlateObservation,
-    SharedNetwork, observe_plate_linear,
 };
-use crate::networks::detector::FaceDetector;
-use crate::networks::engine::Network;
-use crate::networks::landmarks::FaceMeshLandmarks;
 use crate::networks::store::{ModelId, ModelStore};
 use crate::render::MeshTopology;
 use crate::rig::{Pose, Rig, RigParams};
 use appearance::{AppearanceOptions, AppearanceRecord, AppearanceView, FittedAppearance};
-use cache::{CachedObservation, ObservationCache, ObservationKey, Outcome, StoredObservation};
 use camera::SolveCamera;
 use groups::LandmarkGroups;
+use observe::Observer;
 use pnp::{LandmarkModel, PnpView};
 use run::{FrameRecord, ParamsRecord, RunDir, write_atomic};
 use stages::{FrameSolver, FrameView, StageRecord, StageSettings};
@@ -140,13 +138,9 @@ pub struct SolveOutcome {
 struct Context {
     shoot: Shoot,
     cameras: Vec<SolveCamera>,
-    detector: FaceDetector<Network>,
-    network: SharedNetwork,
-    models_sha256: Vec<String>,
+    observer: Observer,
     solver: FrameSolver,
     base_appearance: Appearance,
-    observe: ObserveOptions,
-    cache: ObservationCache,
     landmark_model: Option<LandmarkModel>,
     settings: SolveSettings,
 }
@@ -159,66 +153,13 @@ struct Observed {
 
 impl Context {
     fn observe(&self, c: usize, frame: i64) -> Result<Observed, PipelineError> {
-        let cam = &self.cameras[c];
-        let path =
-            cam.plate_path(&self.shoot.cameras, frame)
-                .ok_or_else(|| PipelineError::Camera {
-                    camera: cam.name().into(),
-                    message: "has no plates in the manifest".into(),
-                })?;
-        if !path.is_file() {
-            return Err(PipelineError::Plate {
-                camera: cam.name().into(),
-                frame,
-                path,
-                message: "missing".into(),
-            });
-        }
-        let plate = Arc::new(cam.undistorted_plate(&self.shoot.cameras, frame)?);
-        let key = ObservationKey::new(
-            &path,
-            self.models_sha256.clone(),
-            &cam.pinhole,
-            &self.observe,
-        )?;
-        if let Some(entry) = self.cache.get(cam.name(), frame, &key)? {
-            let observation = match entry.outcome {
-                Outcome::Observed(o) => o
-                    .to_observation(cam.name(), frame, &path)
-                    .ok_or_else(|| PipelineError::File {
-                        path: self.cache.path(cam.name(), frame),
-                        message: "cached observation has no crop or landmarks".into(),
-                    })
-                    .map(Ok)?,
-                Outcome::Failed(m) => Err(m),
-            };
-            return Ok(Observed { observation, plate });
-        }
-        let observation = match observe_plate_linear(
-            &self.detector,
-            self.network.as_ref(),
-            &plate,
-            cam.name(),
-            frame,
-            &self.observe,
-        ) {
-            Ok(o) => Ok(o.with_plate_path(&path)),
-            Err(e @ (EnergyError::NoFace { .. } | EnergyError::LowPresence { .. })) => {
-                Err(e.at_plate(&path).to_string())
-            }
-            Err(e) => return Err(e.into()),
-        };
-        self.cache.put(&CachedObservation {
-            key,
-            camera: cam.name().into(),
-            frame,
-            plate: path,
-            outcome: match &observation {
-                Ok(o) => Outcome::Observed(StoredObservation::from_observation(o)),
-                Err(m) => Outcome::Failed(m.clone()),
-            },
-        })?;
-        Ok(Observed { observation, plate })
+        let o = self
+            .observer
+            .observe(&self.shoot.cameras, &self.cameras[c], frame, true)?;
+        Ok(Observed {
+            observation: o.observation,
+            plate: o.plate.expect("asked for the plate"),
+        })
     }
 
     fn rig_names(&self) -> &[String] {
@@ -251,7 +192,7 @@ impl Context {
     }
 }
 
-fn models_sha256(store: &ModelStore) -> Result<Vec<String>, PipelineError> {
+pub(crate) fn models_sha256(store: &ModelStore) -> Result<Vec<String>, PipelineError> {
     let manifest = store
         .manifest()
         .map_err(|e| PipelineError::Invalid(e.to_string()))?;
@@ -415,12 +356,13 @@ fn load_context(
     run: &RunDir,
     settings: &SolveSettings,
 ) -> Result<Context, PipelineError> {
-    let store = ModelStore::open_default().map_err(|e| PipelineError::Invalid(e.to_string()))?;
-    let models_sha256 = models_sha256(&store)?;
-    let detector = FaceDetector::load(&store).map_err(|e| PipelineError::Invalid(e.to_string()))?;
-    let network: SharedNetwork = Arc::new(
-        FaceMeshLandmarks::load(&store).map_err(|e| PipelineError::Invalid(e.to_string()))?,
-    );
+    let observe = ObserveOptions {
+        jitter: CropJitter::grid(settings.crop_jitter.max(1), 1.0),
+        min_presence: settings.min_presence,
+        ..Default::default()
+    };
+    let observer = Observer::load(&run.root, observe)?;
+    let network = observer.network.clone();
     let spec = &shoot.manifest.rig.spec;
     let spec_path = if spec == "demo" {
         spec.clone()
@@ -449,17 +391,10 @@ fn load_context(
             SolveCamera::new(cam)
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let observe = ObserveOptions {
-        jitter: CropJitter::grid(settings.crop_jitter.max(1), 1.0),
-        min_presence: settings.min_presence,
-        ..Default::default()
-    };
     Ok(Context {
         shoot,
         cameras,
-        detector,
-        network: network.clone(),
-        models_sha256,
+        observer,
         solver: FrameSolver {
             rig: Arc::new(rig),
             topology,
@@ -468,8 +403,6 @@ fn load_context(
             settings: settings.stages.clone(),
         },
         base_appearance,
-        observe,
-        cache: ObservationCache::new(&run.root),
         landmark_model,
         settings: settings.clone(),
     })

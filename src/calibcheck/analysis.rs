@@ -1,0 +1,926 @@
+//! The check itself, on landmark observations already in memory (docs/accuracy.md,
+//! "Calibration check"):
+//! 1. every frame's landmarks triangulated across the cameras (robust, weighted), twice: the
+//!    first pass measures each landmark's consistency across views and down-weights the
+//!    inconsistent ones (the jaw contour) for the second;
+//! 2. per camera and frame the reprojection residual; per pair and frame the symmetric epipolar
+//!    distance; with three or more cameras, per camera the *held-out* residual (the landmarks
+//!    triangulated from the other cameras only);
+//! 3. a change point over each camera's held-out series (three or more cameras) or the pair's
+//!    epipolar series (two): a significant step names the moved camera and the frame; its
+//!    update is fitted over the frames on the bad side with the others held, and the search
+//!    repeats with the camera corrected there, so one moved camera does not implicate others.
+
+use facesolve_calib::{PinholeCamera, RigidTransform};
+use serde::Serialize;
+
+use super::changepoint::{Change, best_change};
+use super::correction::{FrameTargets, fit_update};
+use super::geometry::{
+    View, epipolar_distance, fundamental, residual_vectors, residuals, triangulate_frame,
+};
+use super::stats::{REFERENCE_EYE_PX, eye_distance, median, percentile};
+use crate::energies::LandmarkWeights;
+
+/// What the check decides with; defaults measured in docs/accuracy.md, "Calibration check".
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Thresholds {
+    /// A step of the held-out (or, with two cameras, the epipolar) median larger than this,
+    /// in normalised pixels (`stats::REFERENCE_EYE_PX`), is a move ...
+    pub step: f64,
+    /// ... when it is also this many standard errors of the series' frame-to-frame noise.
+    pub score: f64,
+    /// A series whose median over the whole shoot is above this (normalised pixels) is a
+    /// camera moved before the first frame (no change point to find).
+    pub level: f64,
+    /// Frames on each side of a change point, at least.
+    pub min_segment: usize,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Self {
+            step: 1.0,
+            score: 6.0,
+            level: 6.0,
+            min_segment: 2,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CheckSettings {
+    /// Cauchy loss scale of the multi-view fits, normalised pixels.
+    pub loss_scale: f64,
+    /// Weight of FaceMesh's face-oval (jaw contour) landmarks before the consistency weighting.
+    pub rim_weight: f64,
+    /// Landmarks whose first-pass residual is above this many times the median landmark's are
+    /// down-weighted by the square of the ratio.
+    pub consistency_ratio: f64,
+    /// Fit the update on the frames before the move too and remove that part from the update
+    /// fitted after it: what FaceMesh's view-dependent bias makes the calibration look like
+    /// on footage is then not mistaken for the move.
+    pub differential: bool,
+    pub thresholds: Thresholds,
+}
+
+impl Default for CheckSettings {
+    fn default() -> Self {
+        Self {
+            loss_scale: 3.0,
+            rim_weight: 0.25,
+            consistency_ratio: 1.5,
+            differential: true,
+            thresholds: Thresholds::default(),
+        }
+    }
+}
+
+/// The landmark observations of a shoot: `targets[frame][camera]`.
+pub struct CheckInput {
+    pub names: Vec<String>,
+    pub cameras: Vec<PinholeCamera>,
+    pub frames: Vec<i64>,
+    pub targets: Vec<Vec<Option<Vec<[f64; 2]>>>>,
+}
+
+/// Median and 95th percentile, pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PixelStats {
+    pub median: f64,
+    pub p95: f64,
+}
+
+impl PixelStats {
+    fn of(v: &[f64]) -> Self {
+        Self {
+            median: median(v),
+            p95: percentile(v, 95.0),
+        }
+    }
+}
+
+/// A camera's statistics at one frame (NaN where it has no observation).
+#[derive(Clone, Debug, Serialize)]
+pub struct CameraFrame {
+    pub frame: i64,
+    /// Reprojection residual through the joint triangulation, pixels.
+    pub median_px: f64,
+    pub p95_px: f64,
+    /// Median residual with the landmarks triangulated from the other cameras only (three or
+    /// more cameras), pixels.
+    pub held_out_px: f64,
+    /// The same through the corrected camera, for the frames the correction covers.
+    pub corrected_median_px: Option<f64>,
+}
+
+/// An extrinsic update: `x_new = delta x_old` in camera frames.
+#[derive(Clone, Debug, Serialize)]
+pub struct Correction {
+    pub rotation_deg: f64,
+    pub translation_mm: f64,
+    /// mrcal `rt` of the update (radians, metres).
+    pub rt_new_old: [f64; 6],
+    /// The corrected camera's `rt_cam_ref`.
+    pub rt_cam_ref: [f64; 6],
+    /// First and last frame it was fitted over.
+    pub frames: [i64; 2],
+    pub frames_used: usize,
+}
+
+impl Correction {
+    fn new(delta: &RigidTransform, cam: &PinholeCamera, frames: [i64; 2], used: usize) -> Self {
+        Self {
+            rotation_deg: delta.rotation.angle().to_degrees(),
+            translation_mm: delta.translation.norm() * 1000.0,
+            rt_new_old: delta.to_rt(),
+            rt_cam_ref: delta.compose(&cam.rt_cam_ref).to_rt_exact(),
+            frames,
+            frames_used: used,
+        }
+    }
+
+    pub fn delta(&self) -> RigidTransform {
+        RigidTransform::from_rt(self.rt_new_old)
+    }
+}
+
+/// A change-point test's outcome, in normalised pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChangeTest {
+    /// The best split (frame of the second segment's first entry).
+    pub frame: Option<i64>,
+    pub step: f64,
+    pub score: f64,
+    pub noise: f64,
+    /// Median of the series over all frames.
+    pub level: f64,
+    pub significant: bool,
+    /// Why it is (not) significant, in words.
+    pub reason: String,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CameraResult {
+    pub name: String,
+    pub moved: bool,
+    pub moved_at_frame: Option<i64>,
+    /// Pixels per normalised pixel is `eye_px / REFERENCE_EYE_PX`.
+    pub eye_px: f64,
+    /// The held-out series' test (three or more cameras).
+    pub test: Option<ChangeTest>,
+    pub correction: Option<Correction>,
+    /// Over the frames after the move for a moved camera, else over every frame.
+    pub reprojection_px: PixelStats,
+    /// The same frames through the corrected camera.
+    pub corrected_reprojection_px: Option<PixelStats>,
+    /// The other cameras' medians over those frames after the correction.
+    pub others_corrected_median_px: Option<f64>,
+    pub per_frame: Vec<CameraFrame>,
+    /// Per landmark, the mean position and mean residual vector (pixels) over the frames the
+    /// statistics cover: the residual-vector plot.
+    #[serde(skip)]
+    pub vectors: Vec<([f64; 2], [f64; 2])>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PairResult {
+    pub cameras: [String; 2],
+    pub consistent: bool,
+    /// Per frame, the median symmetric epipolar distance, pixels (NaN: not both observed).
+    pub epipolar_px: Vec<f64>,
+    pub epipolar_median_px: f64,
+    pub test: ChangeTest,
+    /// With two cameras: the change of the second camera's pose relative to the first.
+    pub relative_change: Option<Correction>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CheckResult {
+    pub frames: Vec<i64>,
+    pub cameras: Vec<CameraResult>,
+    pub pairs: Vec<PairResult>,
+    /// Landmarks kept at weight >= 0.5 (the statistics' landmark set).
+    pub consistent_landmarks: usize,
+    pub settings: CheckSettings,
+}
+
+/// Frame statistics of one pass.
+struct Pass {
+    /// `[frame][camera]` residual magnitudes per landmark (empty: unobserved).
+    residuals: Vec<Vec<Vec<f64>>>,
+    vectors: Vec<Vec<Vec<Option<nalgebra::Vector2<f64>>>>>,
+}
+
+fn views_of<'a>(
+    cameras: &'a [PinholeCamera],
+    scales: &[f64],
+    row: &'a [Option<Vec<[f64; 2]>>],
+    only: &[usize],
+) -> Vec<View<'a>> {
+    only.iter()
+        .filter_map(|&c| {
+            row[c].as_ref().map(|t| View {
+                camera: &cameras[c],
+                scale: scales[c],
+                targets: t,
+            })
+        })
+        .collect()
+}
+
+/// Cameras per frame (the corrected ones from a correction's first frame on).
+fn cameras_at(
+    base: &[PinholeCamera],
+    fixes: &[(usize, i64, i64, RigidTransform)],
+    frame: i64,
+) -> Vec<PinholeCamera> {
+    let mut c = base.to_vec();
+    for &(i, a, b, d) in fixes {
+        if (a..=b).contains(&frame) {
+            c[i].rt_cam_ref = d.compose(&base[i].rt_cam_ref);
+        }
+    }
+    c
+}
+
+fn joint_pass(
+    input: &CheckInput,
+    fixes: &[(usize, i64, i64, RigidTransform)],
+    scales: &[f64],
+    weights: &[f64],
+    loss: f64,
+) -> Pass {
+    let n = input.cameras.len();
+    let all: Vec<usize> = (0..n).collect();
+    let mut out = Pass {
+        residuals: Vec::new(),
+        vectors: Vec::new(),
+    };
+    for (fi, &frame) in input.frames.iter().enumerate() {
+        let cams = cameras_at(&input.cameras, fixes, frame);
+        let row = &input.targets[fi];
+        let views = views_of(&cams, scales, row, &all);
+        let mut res = vec![Vec::new(); n];
+        let mut vec = vec![Vec::new(); n];
+        if views.len() >= 2 {
+            let tri = triangulate_frame(&views, weights, loss);
+            for c in 0..n {
+                if let Some(t) = &row[c] {
+                    res[c] = residuals(&cams[c], t, &tri.points);
+                    vec[c] = residual_vectors(&cams[c], t, &tri.points);
+                }
+            }
+        }
+        out.residuals.push(res);
+        out.vectors.push(vec);
+    }
+    out
+}
+
+/// Median over the statistics' landmark set.
+fn set_median(r: &[f64], set: &[bool]) -> f64 {
+    let v: Vec<f64> = r
+        .iter()
+        .zip(set)
+        .filter(|(_, s)| **s)
+        .map(|(v, _)| *v)
+        .collect();
+    median(&v)
+}
+
+fn set_values(r: &[f64], set: &[bool]) -> Vec<f64> {
+    r.iter()
+        .zip(set)
+        .filter(|(_, s)| **s)
+        .map(|(v, _)| *v)
+        .collect()
+}
+
+/// The median normalised residual of every camera over frames `a..=b` through `fixes`.
+#[allow(clippy::too_many_arguments)]
+fn segment_cost(
+    input: &CheckInput,
+    fixes: &[(usize, i64, i64, RigidTransform)],
+    scales: &[f64],
+    weights: &[f64],
+    set: &[bool],
+    loss: f64,
+    a: i64,
+    b: i64,
+) -> f64 {
+    let all: Vec<usize> = (0..input.cameras.len()).collect();
+    let mut pooled = Vec::new();
+    for (fi, &frame) in input.frames.iter().enumerate() {
+        if !(a..=b).contains(&frame) {
+            continue;
+        }
+        let cams = cameras_at(&input.cameras, fixes, frame);
+        let row = &input.targets[fi];
+        let views = views_of(&cams, scales, row, &all);
+        if views.len() < 2 {
+            continue;
+        }
+        let tri = triangulate_frame(&views, weights, loss);
+        for (c, t) in row.iter().enumerate() {
+            if let Some(t) = t {
+                let r = residuals(&cams[c], t, &tri.points);
+                pooled.extend(set_values(&r, set).iter().map(|v| v * scales[c]));
+            }
+        }
+    }
+    median(&pooled)
+}
+
+/// Held-out median residual (pixels) of camera `c` at every frame.
+fn held_out_series(
+    input: &CheckInput,
+    fixes: &[(usize, i64, i64, RigidTransform)],
+    scales: &[f64],
+    weights: &[f64],
+    set: &[bool],
+    loss: f64,
+    c: usize,
+) -> Vec<f64> {
+    let n = input.cameras.len();
+    let others: Vec<usize> = (0..n).filter(|&k| k != c).collect();
+    input
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(fi, &frame)| {
+            let row = &input.targets[fi];
+            let Some(t) = &row[c] else { return f64::NAN };
+            let cams = cameras_at(&input.cameras, fixes, frame);
+            let views = views_of(&cams, scales, row, &others);
+            if views.len() < 2 {
+                return f64::NAN;
+            }
+            let tri = triangulate_frame(&views, weights, loss);
+            set_median(&residuals(&cams[c], t, &tri.points), set)
+        })
+        .collect()
+}
+
+fn test_series(series_norm: &[f64], frames: &[i64], th: &Thresholds) -> ChangeTest {
+    let level = median(series_norm);
+    let change: Option<Change> = best_change(series_norm, th.min_segment, 0.02);
+    let mut t = ChangeTest {
+        frame: change.map(|c| frames[c.index]),
+        step: change.map_or(0.0, |c| c.step),
+        score: change.map_or(0.0, |c| c.score),
+        noise: change.map_or(f64::NAN, |c| c.noise),
+        level,
+        significant: false,
+        reason: String::new(),
+    };
+    if let Some(c) = change
+        && c.step.abs() > th.step
+        && c.score > th.score
+    {
+        t.significant = true;
+        t.reason = format!(
+            "a step of {:.2} normalised px at frame {} ({:.1} standard errors; thresholds {:.2} px, {:.1})",
+            c.step, frames[c.index], c.score, th.step, th.score
+        );
+    } else if level > th.level {
+        t.significant = true;
+        t.frame = frames.first().copied();
+        t.reason = format!(
+            "no change point, but a median of {level:.2} normalised px over the whole shoot (threshold {:.2}): moved before the first frame",
+            th.level
+        );
+    } else {
+        t.reason = format!(
+            "largest step {:.2} normalised px ({:.1} standard errors), median {level:.2}: within thresholds ({:.2} px, {:.1}, level {:.2})",
+            t.step, t.score, th.step, th.score, th.level
+        );
+    }
+    t
+}
+
+/// How strongly a test points at its camera: significant ones first, then by step (or, for a
+/// camera moved before the shoot, by level).
+fn severity(t: &ChangeTest) -> (bool, f64) {
+    let by_level = t.significant && t.reason.starts_with("no change");
+    (t.significant, if by_level { t.level } else { t.step.abs() })
+}
+
+/// The frames on the bad side of a significant test: after the change for a rising step,
+/// before it for a falling one (the calibration then describes the later frames).
+fn bad_side(frames: &[i64], t: &ChangeTest) -> (i64, i64) {
+    let first = *frames.first().expect("frames");
+    let last = *frames.last().expect("frames");
+    match t.frame {
+        Some(f) if t.step < 0.0 && f > first && t.reason.starts_with("a step") => (first, f - 1),
+        Some(f) => (f, last),
+        None => (first, last),
+    }
+}
+
+fn frame_targets(input: &CheckInput, a: i64, b: i64) -> Vec<FrameTargets<'_>> {
+    input
+        .frames
+        .iter()
+        .zip(&input.targets)
+        .filter(|(f, _)| (a..=b).contains(*f))
+        .map(|(_, row)| row.iter().map(|t| t.as_deref()).collect())
+        .collect()
+}
+
+/// The update of camera `c` over frames `a..=b` (the bad side), with the others held; with
+/// `settings.differential` and enough frames on the good side, less the update the good side
+/// itself asks for. Returns the update and the frames it used.
+fn fit_segment(
+    input: &CheckInput,
+    scales: &[f64],
+    weights: &[f64],
+    settings: &CheckSettings,
+    c: usize,
+    a: i64,
+    b: i64,
+) -> Option<(RigidTransform, usize)> {
+    let loss = settings.loss_scale;
+    let bad = fit_update(
+        &input.cameras,
+        scales,
+        c,
+        &frame_targets(input, a, b),
+        weights,
+        loss,
+    )?;
+    if !settings.differential {
+        return Some((bad.delta, bad.frames_used));
+    }
+    let (first, last) = (input.frames[0], *input.frames.last().expect("frames"));
+    let good = if a > first {
+        frame_targets(input, first, a - 1)
+    } else if b < last {
+        frame_targets(input, b + 1, last)
+    } else {
+        Vec::new()
+    };
+    if good.len() < settings.thresholds.min_segment {
+        return Some((bad.delta, bad.frames_used));
+    }
+    match fit_update(&input.cameras, scales, c, &good, weights, loss) {
+        Some(g) => Some((bad.delta.compose(&g.delta.inverse()), bad.frames_used)),
+        None => Some((bad.delta, bad.frames_used)),
+    }
+}
+
+/// Runs the check.
+pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
+    let n = input.cameras.len();
+    let th = &settings.thresholds;
+    let loss = settings.loss_scale;
+    // Face-size normalisation per camera.
+    let eye_px: Vec<f64> = (0..n)
+        .map(|c| {
+            let d: Vec<f64> = input
+                .targets
+                .iter()
+                .filter_map(|row| row[c].as_ref().and_then(|t| eye_distance(t)))
+                .collect();
+            let m = median(&d);
+            if m.is_finite() { m } else { REFERENCE_EYE_PX }
+        })
+        .collect();
+    let scales: Vec<f64> = eye_px.iter().map(|e| REFERENCE_EYE_PX / e).collect();
+    // Pass 1: consistency of each landmark across views.
+    let base = LandmarkWeights::facemesh_interior_over_rim(settings.rim_weight);
+    let count = input
+        .targets
+        .iter()
+        .flatten()
+        .flatten()
+        .map(|t| t.len())
+        .min()
+        .unwrap_or(0);
+    let mut weights: Vec<f64> = (0..count).map(|i| base.get(i)).collect();
+    let first = joint_pass(input, &[], &scales, &weights, loss);
+    let per_landmark: Vec<f64> = (0..count)
+        .map(|i| {
+            let v: Vec<f64> = first
+                .residuals
+                .iter()
+                .flat_map(|row| {
+                    let scales = &scales;
+                    row.iter()
+                        .enumerate()
+                        .filter_map(move |(c, r)| r.get(i).map(|v| v * scales[c]))
+                })
+                .collect();
+            median(&v)
+        })
+        .collect();
+    let typical = median(&per_landmark);
+    for (w, s) in weights.iter_mut().zip(&per_landmark) {
+        if s.is_finite() && typical.is_finite() && *s > settings.consistency_ratio * typical {
+            *w *= (settings.consistency_ratio * typical / s).powi(2);
+        }
+        if !s.is_finite() {
+            *w = 0.0;
+        }
+    }
+    let set: Vec<bool> = weights.iter().map(|w| *w >= 0.5).collect();
+    let consistent_landmarks = set.iter().filter(|s| **s).count();
+
+    // Detection, one camera at a time.
+    let mut fixes: Vec<(usize, i64, i64, RigidTransform)> = Vec::new();
+    let mut tests: Vec<Option<ChangeTest>> = vec![None; n];
+    let mut held: Vec<Vec<f64>> = vec![Vec::new(); n];
+    let mut corrections: Vec<Option<Correction>> = vec![None; n];
+    let mut moved = vec![false; n];
+    let mut moved_at: Vec<Option<i64>> = vec![None; n];
+    let mut pair_tests: Vec<(usize, usize, ChangeTest, Vec<f64>)> = Vec::new();
+    let mut relative: Option<Correction> = None;
+    if n >= 3 {
+        for _round in 0..n - 2 {
+            let mut worst: Option<(usize, ChangeTest)> = None;
+            for c in (0..n).filter(|&c| !moved[c]) {
+                let s = held_out_series(input, &fixes, &scales, &weights, &set, loss, c);
+                let norm: Vec<f64> = s.iter().map(|v| v * scales[c]).collect();
+                let t = test_series(&norm, &input.frames, th);
+                held[c] = s;
+                if worst
+                    .as_ref()
+                    .is_none_or(|(_, w)| severity(&t) > severity(w))
+                {
+                    worst = Some((c, t.clone()));
+                }
+                tests[c] = Some(t);
+            }
+            let Some((_, t)) = worst else { break };
+            if !t.significant {
+                break;
+            }
+            // The camera whose correction explains the bad frames best is the one that moved:
+            // a moved camera raises every camera's held-out residual (its points are off for
+            // the others), so the largest step alone does not name it.
+            let (a, b) = bad_side(&input.frames, &t);
+            let mut best: Option<(f64, usize, RigidTransform, usize)> = None;
+            for c in (0..n).filter(|&c| !moved[c]) {
+                let Some((delta, used)) = fit_segment(input, &scales, &weights, settings, c, a, b)
+                else {
+                    continue;
+                };
+                let mut trial = fixes.clone();
+                trial.push((c, a, b, delta));
+                let cost = segment_cost(input, &trial, &scales, &weights, &set, loss, a, b);
+                tracing::debug!(camera = %input.names[c], cost, "candidate correction");
+                if best.is_none_or(|(bc, ..)| cost < bc) {
+                    best = Some((cost, c, delta, used));
+                }
+            }
+            let Some((_, c, delta, used)) = best else {
+                tracing::warn!("no camera could be corrected over frames {a}-{b}");
+                break;
+            };
+            corrections[c] = Some(Correction::new(&delta, &input.cameras[c], [a, b], used));
+            fixes.push((c, a, b, delta));
+            moved_at[c] = t.frame;
+            moved[c] = true;
+        }
+    }
+    // Pair statistics (on the calibration as given).
+    let mut pairs = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let f = fundamental(&input.cameras[a], &input.cameras[b]);
+            let series: Vec<f64> = input
+                .targets
+                .iter()
+                .map(|row| match (&row[a], &row[b]) {
+                    (Some(ta), Some(tb)) => {
+                        let d: Vec<f64> = ta
+                            .iter()
+                            .zip(tb)
+                            .zip(&set)
+                            .filter(|(_, s)| **s)
+                            .map(|((qa, qb), _)| epipolar_distance(&f, *qa, *qb))
+                            .collect();
+                        median(&d)
+                    }
+                    _ => f64::NAN,
+                })
+                .collect();
+            let s = 0.5 * (scales[a] + scales[b]);
+            let norm: Vec<f64> = series.iter().map(|v| v * s).collect();
+            // Epipolar distance sees only the part of a move across the epipolar lines; it
+            // is tested at half the held-out step threshold.
+            let pth = Thresholds {
+                step: th.step * 0.5,
+                level: th.level * 0.5,
+                ..th.clone()
+            };
+            pair_tests.push((a, b, test_series(&norm, &input.frames, &pth), series));
+        }
+    }
+    if n == 2 {
+        let t = &pair_tests[0].2;
+        if t.significant {
+            let (a, b) = bad_side(&input.frames, t);
+            if let Some((delta, used)) = fit_segment(input, &scales, &weights, settings, 1, a, b) {
+                relative = Some(Correction::new(&delta, &input.cameras[1], [a, b], used));
+                fixes.push((1, a, b, delta));
+            }
+        }
+    }
+    // Final statistics: as calibrated, and through the corrections.
+    let plain = joint_pass(input, &[], &scales, &weights, loss);
+    let corrected = (!fixes.is_empty()).then(|| joint_pass(input, &fixes, &scales, &weights, loss));
+    let mut cams_out = Vec::new();
+    for c in 0..n {
+        let (a, b) = match (&corrections[c], n == 2, &relative) {
+            (Some(k), _, _) => (k.frames[0], k.frames[1]),
+            (None, true, Some(r)) => (r.frames[0], r.frames[1]),
+            _ => (input.frames[0], *input.frames.last().expect("frames")),
+        };
+        let in_range = |f: i64| (a..=b).contains(&f);
+        let mut per_frame = Vec::new();
+        let mut pooled = Vec::new();
+        let mut pooled_fixed = Vec::new();
+        let mut others_fixed = Vec::new();
+        let mut sums = vec![([0.0; 2], [0.0; 2], 0usize); count];
+        for (fi, &frame) in input.frames.iter().enumerate() {
+            let r = &plain.residuals[fi][c];
+            let fixed = corrected
+                .as_ref()
+                .filter(|_| in_range(frame))
+                .map(|p| &p.residuals[fi]);
+            let vals = set_values(r, &set);
+            if in_range(frame) {
+                pooled.extend(vals.iter().copied());
+                if let Some(fx) = fixed {
+                    pooled_fixed.extend(set_values(&fx[c], &set));
+                    for (k, rk) in fx.iter().enumerate() {
+                        if k != c {
+                            others_fixed.extend(set_values(rk, &set));
+                        }
+                    }
+                }
+                if let Some(t) = &input.targets[fi][c] {
+                    for (i, v) in plain.vectors[fi][c].iter().enumerate() {
+                        if let Some(v) = v {
+                            let s = &mut sums[i];
+                            s.0[0] += t[i][0];
+                            s.0[1] += t[i][1];
+                            s.1[0] += v.x;
+                            s.1[1] += v.y;
+                            s.2 += 1;
+                        }
+                    }
+                }
+            }
+            per_frame.push(CameraFrame {
+                frame,
+                median_px: median(&vals),
+                p95_px: percentile(&vals, 95.0),
+                held_out_px: held[c].get(fi).copied().unwrap_or(f64::NAN),
+                corrected_median_px: fixed.map(|fx| set_median(&fx[c], &set)),
+            });
+        }
+        let corrected_stats = (!pooled_fixed.is_empty()).then(|| PixelStats::of(&pooled_fixed));
+        cams_out.push(CameraResult {
+            name: input.names[c].clone(),
+            moved: moved[c],
+            moved_at_frame: if moved[c] {
+                moved_at[c].or(Some(a))
+            } else {
+                None
+            },
+            eye_px: eye_px[c],
+            test: tests[c].clone(),
+            correction: corrections[c].clone(),
+            reprojection_px: PixelStats::of(&pooled),
+            corrected_reprojection_px: corrected_stats,
+            others_corrected_median_px: (!others_fixed.is_empty()).then(|| median(&others_fixed)),
+            per_frame,
+            vectors: sums
+                .iter()
+                .filter(|s| s.2 > 0)
+                .map(|s| {
+                    let k = s.2 as f64;
+                    ([s.0[0] / k, s.0[1] / k], [s.1[0] / k, s.1[1] / k])
+                })
+                .collect(),
+        });
+    }
+    for (a, b, test, series) in pair_tests {
+        let consistent = if n >= 3 {
+            !(moved[a] || moved[b])
+        } else {
+            !test.significant
+        };
+        pairs.push(PairResult {
+            cameras: [input.names[a].clone(), input.names[b].clone()],
+            consistent,
+            epipolar_median_px: median(&series),
+            epipolar_px: series,
+            test,
+            relative_change: if n == 2 { relative.clone() } else { None },
+        });
+    }
+    CheckResult {
+        frames: input.frames.clone(),
+        cameras: cams_out,
+        pairs,
+        consistent_landmarks,
+        settings: settings.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibcheck::geometry::project;
+    use nalgebra::{Rotation3, Unit, Vector3};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn rig() -> Vec<PinholeCamera> {
+        let aim = Vector3::new(0.0, 0.0, 0.9);
+        [
+            (Vector3::new(-0.15, 0.0, 0.0), 980.0),
+            (Vector3::new(0.15, -0.02, 0.01), 960.0),
+            (Vector3::new(0.02, -0.25, 0.2), 430.0),
+        ]
+        .iter()
+        .map(|(c, f)| PinholeCamera::centred(720, 540, *f, RigidTransform::look_at(c, &aim)))
+        .collect()
+    }
+
+    /// 468 "landmarks" on a face-sized blob moving about, seen through `cams`, with per-landmark
+    /// biases (fixed per camera, as FaceMesh's) and per-frame noise, in pixels.
+    fn observe(
+        cams: &[PinholeCamera],
+        knock: Option<(usize, usize, RigidTransform)>,
+        seed: u64,
+    ) -> CheckInput {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut g = move |s: f64| s * (rng.random::<f64>() * 2.0 - 1.0);
+        let shape: Vec<Vector3<f64>> = (0..468)
+            .map(|i| {
+                let t = i as f64 * 0.7;
+                Vector3::new(
+                    0.07 * t.sin(),
+                    0.09 * (0.37 * t).cos(),
+                    0.03 * (1.3 * t).sin(),
+                )
+            })
+            .collect();
+        let bias: Vec<Vec<[f64; 2]>> = cams
+            .iter()
+            .map(|_| (0..468).map(|_| [g(1.5), g(1.5)]).collect())
+            .collect();
+        let frames: Vec<i64> = (1..=16).collect();
+        let targets = frames
+            .iter()
+            .enumerate()
+            .map(|(fi, &f)| {
+                let yaw = 0.3 * (f as f64 * 0.4).sin();
+                let r = Rotation3::from_axis_angle(&Vector3::y_axis(), yaw);
+                let t = Vector3::new(
+                    0.03 * (f as f64 * 0.3).cos(),
+                    0.0,
+                    0.9 + 0.02 * (f as f64 * 0.5).sin(),
+                );
+                cams.iter()
+                    .enumerate()
+                    .map(|(c, cam)| {
+                        let mut rt = cam.rt_cam_ref;
+                        if let Some((k, from, d)) = knock
+                            && k == c
+                            && fi >= from
+                        {
+                            rt = d.compose(&rt);
+                        }
+                        let s = cam.fx / 980.0;
+                        Some(
+                            shape
+                                .iter()
+                                .enumerate()
+                                .map(|(i, p)| {
+                                    let q = project(cam, &rt, &(r * p + t)).unwrap();
+                                    [
+                                        q.x + s * (bias[c][i][0] + g(0.8)),
+                                        q.y + s * (bias[c][i][1] + g(0.8)),
+                                    ]
+                                })
+                                .collect(),
+                        )
+                    })
+                    .collect()
+            })
+            .collect();
+        CheckInput {
+            names: vec!["cam0".into(), "cam1".into(), "cam2".into()],
+            cameras: cams.to_vec(),
+            frames,
+            targets,
+        }
+    }
+
+    fn knock() -> RigidTransform {
+        RigidTransform {
+            rotation: Rotation3::from_axis_angle(
+                &Unit::new_normalize(Vector3::new(0.2, -0.9, 0.3)),
+                0.25f64.to_radians(),
+            ),
+            translation: Vector3::new(0.001, 0.0015, -0.0008),
+        }
+    }
+
+    #[test]
+    #[ignore]
+    fn scratch_correction_accuracy() {
+        let cams = rig();
+        let k = knock();
+        for differential in [true, false] {
+            let input = observe(&cams, Some((1, 8, k)), 4);
+            let settings = CheckSettings {
+                differential,
+                ..Default::default()
+            };
+            let r = check(&input, &settings);
+            let fix = r.cameras[1].correction.as_ref().unwrap();
+            let err = (fix.delta().rotation.inverse() * k.rotation)
+                .angle()
+                .to_degrees();
+            let terr = (fix.delta().translation - k.translation).norm() * 1000.0;
+            eprintln!(
+                "differential {differential}: {:.3} deg {:.2} mm, err {err:.3} deg {terr:.2} mm",
+                fix.rotation_deg, fix.translation_mm
+            );
+        }
+    }
+
+    #[test]
+    fn a_knocked_camera_is_named_at_its_frame_with_its_correction() {
+        let cams = rig();
+        let k = knock();
+        let input = observe(&cams, Some((1, 8, k)), 4);
+        let r = check(&input, &CheckSettings::default());
+        let moved: Vec<&str> = r
+            .cameras
+            .iter()
+            .filter(|c| c.moved)
+            .map(|c| c.name.as_str())
+            .collect();
+        assert_eq!(
+            moved,
+            ["cam1"],
+            "{:#?}",
+            r.cameras.iter().map(|c| &c.test).collect::<Vec<_>>()
+        );
+        let c = &r.cameras[1];
+        assert_eq!(c.moved_at_frame, Some(9));
+        let fix = c.correction.as_ref().unwrap();
+        let err = (fix.delta().rotation.inverse() * k.rotation)
+            .angle()
+            .to_degrees();
+        assert!(err < 0.05, "correction {fix:?} is {err} deg off");
+        let after = c.corrected_reprojection_px.unwrap().median;
+        assert!(
+            after < c.reprojection_px.median,
+            "{after} vs {:?}",
+            c.reprojection_px
+        );
+        assert!(after < 1.25 * c.others_corrected_median_px.unwrap());
+        let bad: Vec<bool> = r.pairs.iter().map(|p| p.consistent).collect();
+        assert_eq!(bad, [false, true, false], "pairs 0-1, 0-2, 1-2");
+    }
+
+    #[test]
+    fn a_steady_rig_is_consistent_and_two_cameras_see_a_pitch_knock() {
+        let cams = rig();
+        let r = check(&observe(&cams, None, 5), &CheckSettings::default());
+        assert!(
+            r.cameras.iter().all(|c| !c.moved),
+            "{:#?}",
+            r.cameras.iter().map(|c| &c.test).collect::<Vec<_>>()
+        );
+        assert!(r.pairs.iter().all(|p| p.consistent));
+        // Two cameras, cam1 pitched (across the pair's epipolar lines) from frame index 6.
+        let pitch = RigidTransform {
+            rotation: Rotation3::from_axis_angle(&Vector3::x_axis(), 0.25f64.to_radians()),
+            translation: Vector3::zeros(),
+        };
+        let mut two = observe(&cams, Some((1, 6, pitch)), 6);
+        two.names.truncate(2);
+        two.cameras.truncate(2);
+        for row in &mut two.targets {
+            row.truncate(2);
+        }
+        let r = check(&two, &CheckSettings::default());
+        assert!(!r.pairs[0].consistent, "{:?}", r.pairs[0].test);
+        assert_eq!(r.pairs[0].test.frame, Some(7));
+        assert!(
+            r.cameras.iter().all(|c| !c.moved),
+            "two cameras name no camera"
+        );
+        let rel = r.pairs[0].relative_change.as_ref().unwrap();
+        assert!((rel.rotation_deg - 0.25).abs() < 0.1, "{rel:?}");
+    }
+}
