@@ -33,8 +33,21 @@ pub struct Thresholds {
     /// A series whose median over the whole shoot is above this (normalised pixels) is a
     /// camera moved before the first frame (no change point to find).
     pub level: f64,
+    /// The same two for a pair's epipolar-distance series (normalised pixels).
+    pub pair_step: f64,
+    pub pair_level: f64,
     /// Frames on each side of a change point, at least.
     pub min_segment: usize,
+}
+
+impl Thresholds {
+    fn for_pairs(&self) -> Self {
+        Self {
+            step: self.pair_step,
+            level: self.pair_level,
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for Thresholds {
@@ -43,6 +56,8 @@ impl Default for Thresholds {
             step: 1.0,
             score: 6.0,
             level: 6.0,
+            pair_step: 0.5,
+            pair_level: 3.0,
             min_segment: 2,
         }
     }
@@ -61,6 +76,8 @@ pub struct CheckSettings {
     /// fitted after it: what FaceMesh's view-dependent bias makes the calibration look like
     /// on footage is then not mistaken for the move.
     pub differential: bool,
+    /// Scale of the soft prior on a correction's translation, millimetres (0: none).
+    pub translation_prior_mm: f64,
     pub thresholds: Thresholds,
 }
 
@@ -71,6 +88,7 @@ impl Default for CheckSettings {
             rim_weight: 0.25,
             consistency_ratio: 1.5,
             differential: true,
+            translation_prior_mm: 2.0,
             thresholds: Thresholds::default(),
         }
     }
@@ -332,6 +350,37 @@ fn segment_cost(
     median(&pooled)
 }
 
+/// Per frame, the median symmetric epipolar distance (pixels) of pair `a`, `b` through `fixes`;
+/// NaN where either camera has no observation.
+fn pair_series(
+    input: &CheckInput,
+    fixes: &[(usize, i64, i64, RigidTransform)],
+    set: &[bool],
+    a: usize,
+    b: usize,
+) -> Vec<f64> {
+    input
+        .frames
+        .iter()
+        .zip(&input.targets)
+        .map(|(&frame, row)| match (&row[a], &row[b]) {
+            (Some(ta), Some(tb)) => {
+                let cams = cameras_at(&input.cameras, fixes, frame);
+                let f = fundamental(&cams[a], &cams[b]);
+                let d: Vec<f64> = ta
+                    .iter()
+                    .zip(tb)
+                    .zip(set)
+                    .filter(|(_, s)| **s)
+                    .map(|((qa, qb), _)| epipolar_distance(&f, *qa, *qb))
+                    .collect();
+                median(&d)
+            }
+            _ => f64::NAN,
+        })
+        .collect()
+}
+
 /// Held-out median residual (pixels) of camera `c` at every frame.
 fn held_out_series(
     input: &CheckInput,
@@ -403,7 +452,7 @@ fn test_series(series_norm: &[f64], frames: &[i64], th: &Thresholds) -> ChangeTe
 /// camera moved before the shoot, by level).
 fn severity(t: &ChangeTest) -> (bool, f64) {
     let by_level = t.significant && t.reason.starts_with("no change");
-    (t.significant, if by_level { t.level } else { t.step.abs() })
+    (t.significant, if by_level { t.level } else { t.score })
 }
 
 /// The frames on the bad side of a significant test: after the change for a rising step,
@@ -441,6 +490,7 @@ fn fit_segment(
     b: i64,
 ) -> Option<(RigidTransform, usize)> {
     let loss = settings.loss_scale;
+    let prior = Some(settings.translation_prior_mm / 1000.0);
     let bad = fit_update(
         &input.cameras,
         scales,
@@ -448,6 +498,7 @@ fn fit_segment(
         &frame_targets(input, a, b),
         weights,
         loss,
+        prior,
     )?;
     if !settings.differential {
         return Some((bad.delta, bad.frames_used));
@@ -463,7 +514,7 @@ fn fit_segment(
     if good.len() < settings.thresholds.min_segment {
         return Some((bad.delta, bad.frames_used));
     }
-    match fit_update(&input.cameras, scales, c, &good, weights, loss) {
+    match fit_update(&input.cameras, scales, c, &good, weights, loss, prior) {
         Some(g) => Some((bad.delta.compose(&g.delta.inverse()), bad.frames_used)),
         None => Some((bad.delta, bad.frames_used)),
     }
@@ -537,21 +588,35 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
     let mut relative: Option<Correction> = None;
     if n >= 3 {
         for _round in 0..n - 2 {
-            let mut worst: Option<(usize, ChangeTest)> = None;
+            let mut worst: Option<ChangeTest> = None;
             for c in (0..n).filter(|&c| !moved[c]) {
                 let s = held_out_series(input, &fixes, &scales, &weights, &set, loss, c);
                 let norm: Vec<f64> = s.iter().map(|v| v * scales[c]).collect();
                 let t = test_series(&norm, &input.frames, th);
                 held[c] = s;
-                if worst
-                    .as_ref()
-                    .is_none_or(|(_, w)| severity(&t) > severity(w))
-                {
-                    worst = Some((c, t.clone()));
+                if worst.as_ref().is_none_or(|w| severity(&t) > severity(w)) {
+                    worst = Some(t.clone());
                 }
                 tests[c] = Some(t);
             }
-            let Some((_, t)) = worst else { break };
+            // The pairs' epipolar series are denser (a camera that sees the face small loses
+            // it more often, and a held-out residual needs two other views) and need no
+            // triangulation; any of them may show the change first.
+            for a in 0..n {
+                for b in a + 1..n {
+                    if moved[a] || moved[b] {
+                        continue;
+                    }
+                    let series = pair_series(input, &fixes, &set, a, b);
+                    let sc = 0.5 * (scales[a] + scales[b]);
+                    let norm: Vec<f64> = series.iter().map(|v| v * sc).collect();
+                    let t = test_series(&norm, &input.frames, &th.for_pairs());
+                    if worst.as_ref().is_none_or(|w| severity(&t) > severity(w)) {
+                        worst = Some(t);
+                    }
+                }
+            }
+            let Some(t) = worst else { break };
             if !t.significant {
                 break;
             }
@@ -587,34 +652,15 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
     let mut pairs = Vec::new();
     for a in 0..n {
         for b in a + 1..n {
-            let f = fundamental(&input.cameras[a], &input.cameras[b]);
-            let series: Vec<f64> = input
-                .targets
-                .iter()
-                .map(|row| match (&row[a], &row[b]) {
-                    (Some(ta), Some(tb)) => {
-                        let d: Vec<f64> = ta
-                            .iter()
-                            .zip(tb)
-                            .zip(&set)
-                            .filter(|(_, s)| **s)
-                            .map(|((qa, qb), _)| epipolar_distance(&f, *qa, *qb))
-                            .collect();
-                        median(&d)
-                    }
-                    _ => f64::NAN,
-                })
-                .collect();
+            let series = pair_series(input, &[], &set, a, b);
             let s = 0.5 * (scales[a] + scales[b]);
             let norm: Vec<f64> = series.iter().map(|v| v * s).collect();
-            // Epipolar distance sees only the part of a move across the epipolar lines; it
-            // is tested at half the held-out step threshold.
-            let pth = Thresholds {
-                step: th.step * 0.5,
-                level: th.level * 0.5,
-                ..th.clone()
-            };
-            pair_tests.push((a, b, test_series(&norm, &input.frames, &pth), series));
+            pair_tests.push((
+                a,
+                b,
+                test_series(&norm, &input.frames, &th.for_pairs()),
+                series,
+            ));
         }
     }
     if n == 2 {

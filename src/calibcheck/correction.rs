@@ -172,6 +172,42 @@ impl CostFunction for GaugeCost {
     }
 }
 
+/// A soft prior on the update's translation, `t / sigma` (metres over metres): a knock moves
+/// a camera by millimetres, and a small face far away cannot tell a sideways shift from a turn
+/// (at 1 m, 2 mm looks like 0.11 degrees). Weak where the images decide, it settles the
+/// direction they leave flat.
+struct TranslationPrior {
+    sigma: f64,
+}
+
+impl CostFunction for TranslationPrior {
+    fn num_residuals(&self) -> usize {
+        3
+    }
+    fn parameter_block_sizes(&self) -> &[usize] {
+        &[6]
+    }
+    fn evaluate(
+        &self,
+        p: &[&[f64]],
+        r: &mut [f64],
+        jac: Option<&mut [Option<&mut [f64]>]>,
+    ) -> bool {
+        for k in 0..3 {
+            r[k] = p[0][3 + k] / self.sigma;
+        }
+        if let Some(jac) = jac
+            && let Some(j) = jac[0].as_deref_mut()
+        {
+            j.fill(0.0);
+            for k in 0..3 {
+                j[k * 6 + 3 + k] = 1.0 / self.sigma;
+            }
+        }
+        true
+    }
+}
+
 /// One frame's observations: per camera, its landmark targets when it saw the face.
 pub type FrameTargets<'a> = Vec<Option<&'a [[f64; 2]]>>;
 
@@ -193,6 +229,7 @@ pub fn fit_update(
     frames: &[FrameTargets],
     weights: &[f64],
     loss_scale: f64,
+    translation_sigma_m: Option<f64>,
 ) -> Option<Fitted> {
     let mut problem = Problem::new();
     let delta = problem.add_parameter_block(&[0.0; 6]);
@@ -262,6 +299,9 @@ pub fn fit_update(
     }
     if used == 0 {
         return None;
+    }
+    if let Some(sigma) = translation_sigma_m.filter(|s| *s > 0.0) {
+        let _ = problem.add_residual_block(TranslationPrior { sigma }, Loss::Trivial, &[delta]);
     }
     if cameras.len() == 2 {
         let held = 1 - moved;
@@ -353,7 +393,7 @@ mod tests {
             .iter()
             .map(|f| f.iter().map(|t| Some(t.as_slice())).collect())
             .collect();
-        let fit = fit_update(&cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0).unwrap();
+        let fit = fit_update(&cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0, None).unwrap();
         let err = (fit.delta.rotation.inverse() * knock.rotation)
             .angle()
             .to_degrees();
