@@ -25,8 +25,9 @@ use crate::energies::LandmarkWeights;
 /// What the check decides with; defaults measured in docs/accuracy.md, "Calibration check".
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Thresholds {
-    /// A step of the held-out (or, with two cameras, the epipolar) median larger than this,
-    /// in normalised pixels (`stats::REFERENCE_EYE_PX`), is a move ...
+    /// A rise of the held-out median larger than this, in normalised pixels
+    /// (`stats::REFERENCE_EYE_PX`), is a move (one-sided: a calibration made before the shoot
+    /// describes its first frames, and a knock makes them fit worse) ...
     pub step: f64,
     /// ... when it is also this many standard errors of the series' frame-to-frame noise.
     pub score: f64,
@@ -54,10 +55,10 @@ impl Default for Thresholds {
     fn default() -> Self {
         Self {
             step: 1.0,
-            score: 6.0,
+            score: 8.0,
             level: 6.0,
-            pair_step: 0.5,
-            pair_level: 3.0,
+            pair_step: 1.0,
+            pair_level: 4.5,
             min_segment: 2,
         }
     }
@@ -78,6 +79,10 @@ pub struct CheckSettings {
     pub differential: bool,
     /// Scale of the soft prior on a correction's translation, millimetres (0: none).
     pub translation_prior_mm: f64,
+    /// Hard bound on each component of a correction's translation, millimetres (infinite:
+    /// none). The face alone cannot tell a sideways shift from a turn; a knocked camera turns
+    /// on its mount and moves its centre by millimetres.
+    pub translation_bound_mm: f64,
     pub thresholds: Thresholds,
 }
 
@@ -87,8 +92,9 @@ impl Default for CheckSettings {
             loss_scale: 3.0,
             rim_weight: 0.25,
             consistency_ratio: 1.5,
-            differential: true,
+            differential: false,
             translation_prior_mm: 2.0,
+            translation_bound_mm: 0.0,
             thresholds: Thresholds::default(),
         }
     }
@@ -424,7 +430,7 @@ fn test_series(series_norm: &[f64], frames: &[i64], th: &Thresholds) -> ChangeTe
         reason: String::new(),
     };
     if let Some(c) = change
-        && c.step.abs() > th.step
+        && c.step > th.step
         && c.score > th.score
     {
         t.significant = true;
@@ -491,6 +497,7 @@ fn fit_segment(
 ) -> Option<(RigidTransform, usize)> {
     let loss = settings.loss_scale;
     let prior = Some(settings.translation_prior_mm / 1000.0);
+    let bound = Some(settings.translation_bound_mm / 1000.0);
     let bad = fit_update(
         &input.cameras,
         scales,
@@ -499,6 +506,7 @@ fn fit_segment(
         weights,
         loss,
         prior,
+        bound,
     )?;
     if !settings.differential {
         return Some((bad.delta, bad.frames_used));
@@ -514,7 +522,16 @@ fn fit_segment(
     if good.len() < settings.thresholds.min_segment {
         return Some((bad.delta, bad.frames_used));
     }
-    match fit_update(&input.cameras, scales, c, &good, weights, loss, prior) {
+    match fit_update(
+        &input.cameras,
+        scales,
+        c,
+        &good,
+        weights,
+        loss,
+        prior,
+        bound,
+    ) {
         Some(g) => Some((bad.delta.compose(&g.delta.inverse()), bad.frames_used)),
         None => Some((bad.delta, bad.frames_used)),
     }

@@ -27,7 +27,7 @@ pub fn noise(values: &[f64]) -> f64 {
     1.4826 * median(&d) / std::f64::consts::SQRT_2
 }
 
-/// The best single change point with at least `min_segment` finite entries on each side.
+/// The best single rise (the second segment's median above the first's) with at least `min_segment` finite entries on each side.
 /// `noise_floor` keeps a nearly constant series from scoring an arbitrarily large step.
 pub fn best_change(series: &[f64], min_segment: usize, noise_floor: f64) -> Option<Change> {
     let idx: Vec<usize> = (0..series.len())
@@ -43,10 +43,13 @@ pub fn best_change(series: &[f64], min_segment: usize, noise_floor: f64) -> Opti
     // The split: least total absolute deviation from the two segments' medians (the robust
     // two-segment fit); then its step is scored.
     let l1 = |v: &[f64], m: f64| v.iter().map(|x| (x - m).abs()).sum::<f64>();
-    let k = (m..=n - m).min_by(|&i, &j| {
-        let c = |k: usize| l1(&x[..k], median(&x[..k])) + l1(&x[k..], median(&x[k..]));
-        c(i).total_cmp(&c(j))
-    })?;
+    // Only rises: a calibration made before the shoot fits its first frames best.
+    let k = (m..=n - m)
+        .filter(|&k| median(&x[k..]) > median(&x[..k]))
+        .min_by(|&i, &j| {
+            let c = |k: usize| l1(&x[..k], median(&x[..k])) + l1(&x[k..], median(&x[k..]));
+            c(i).total_cmp(&c(j))
+        })?;
     let (a, b) = (median(&x[..k]), median(&x[k..]));
     let step = b - a;
     // A median's standard error is about 1.25 sigma / sqrt(n).

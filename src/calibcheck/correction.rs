@@ -222,6 +222,7 @@ pub struct Fitted {
 /// Fits `moved`'s update over `frames`, the other cameras held. With two cameras the centre's
 /// motion along the baseline is held (the gauge). `None` when no frame has the moved camera and
 /// enough other views.
+#[allow(clippy::too_many_arguments)]
 pub fn fit_update(
     cameras: &[PinholeCamera],
     scales: &[f64],
@@ -230,6 +231,7 @@ pub fn fit_update(
     weights: &[f64],
     loss_scale: f64,
     translation_sigma_m: Option<f64>,
+    translation_bound_m: Option<f64>,
 ) -> Option<Fitted> {
     let mut problem = Problem::new();
     let delta = problem.add_parameter_block(&[0.0; 6]);
@@ -299,6 +301,16 @@ pub fn fit_update(
     }
     if used == 0 {
         return None;
+    }
+    if let Some(b) = translation_bound_m.filter(|b| b.is_finite() && *b >= 0.0) {
+        let inf = f64::INFINITY;
+        problem
+            .set_bounds(
+                delta,
+                &[-inf, -inf, -inf, -b, -b, -b],
+                &[inf, inf, inf, b, b, b],
+            )
+            .ok()?;
     }
     if let Some(sigma) = translation_sigma_m.filter(|s| *s > 0.0) {
         let _ = problem.add_residual_block(TranslationPrior { sigma }, Loss::Trivial, &[delta]);
@@ -393,7 +405,7 @@ mod tests {
             .iter()
             .map(|f| f.iter().map(|t| Some(t.as_slice())).collect())
             .collect();
-        let fit = fit_update(&cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0, None).unwrap();
+        let fit = fit_update(&cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0, None, None).unwrap();
         let err = (fit.delta.rotation.inverse() * knock.rotation)
             .angle()
             .to_degrees();

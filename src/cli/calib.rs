@@ -160,6 +160,16 @@ pub struct CheckArgs {
     /// ... when it is also this many standard errors of the series' noise.
     #[arg(long)]
     score: Option<f64>,
+    /// Scale of the soft prior on a correction's translation, millimetres (0: none).
+    #[arg(long)]
+    translation_prior_mm: Option<f64>,
+    /// Bound on each component of a correction's translation, millimetres ("inf": none).
+    #[arg(long)]
+    translation_bound_mm: Option<f64>,
+    /// Also fit the correction on the frames before the move and remove what they already ask
+    /// for (FaceMesh's view-dependent bias); measured worse, docs/accuracy.md.
+    #[arg(long)]
+    differential: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -334,6 +344,19 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
         }
         settings.thresholds.score = v;
     }
+    if let Some(v) = a.translation_prior_mm {
+        if !(v >= 0.0 && v.is_finite()) {
+            bail!("--translation-prior-mm must be 0 or positive, not {v}");
+        }
+        settings.translation_prior_mm = v;
+    }
+    if let Some(v) = a.translation_bound_mm {
+        if v.is_nan() || v < 0.0 {
+            bail!("--translation-bound-mm must be 0 or positive, not {v}");
+        }
+        settings.translation_bound_mm = v;
+    }
+    settings.differential = a.differential;
     let request = CheckRequest {
         shoot: a.shoot.clone(),
         out: a.out.clone(),
