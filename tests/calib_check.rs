@@ -32,8 +32,8 @@ fn fails(args: &[&str]) -> String {
     stderr
 }
 
-const FRAMES: u32 = 8;
-const KNOCK_FRAME: i64 = 5;
+const FRAMES: u32 = 12;
+const KNOCK_FRAME: i64 = 7;
 
 /// A small tri-rig shoot (480x360, no motion blur), made once per knock.
 fn shoot(knock: bool) -> &'static Path {
@@ -47,13 +47,14 @@ fn shoot(knock: bool) -> &'static Path {
             std::process::id()
         ));
         let _ = std::fs::remove_dir_all(&dir);
-        let knock_arg = format!("cam1:0.4:2@{KNOCK_FRAME}");
+        let knock_arg = format!("cam1:0.5:1@{KNOCK_FRAME}");
+        let frames = FRAMES.to_string();
         let mut args = vec![
             "synth",
             "--preset",
             "tri-rig",
             "--frames",
-            "8",
+            &frames,
             "--seed",
             "3",
             "--size",
@@ -67,7 +68,6 @@ fn shoot(knock: bool) -> &'static Path {
             args.extend(["--knock", &knock_arg]);
         }
         ok(&args);
-        assert_eq!(FRAMES, 8);
         dir
     })
 }
@@ -194,7 +194,7 @@ fn bad_input_gets_a_clear_error() {
         "{e}"
     );
     let e = fails(&["calib", "check", m, "--out", o, "--frames", "3-40"]);
-    assert!(e.contains("outside the shoot") && e.contains("1-8"), "{e}");
+    assert!(e.contains("outside the shoot") && e.contains("1-12"), "{e}");
     let e = fails(&["calib", "check", m, "--out", o, "--cameras", "cam0,cam9"]);
     assert!(e.contains("cam9"), "{e}");
     // A camera whose plates are not there.
