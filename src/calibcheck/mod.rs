@@ -34,6 +34,9 @@ use crate::pipeline::camera::SolveCamera;
 use crate::pipeline::observe::Observer;
 use analysis::{CheckInput, CheckResult, CheckSettings};
 
+/// One frame's landmark targets per camera (`None`: no face on that plate).
+type Row = Vec<Option<Vec<[f64; 2]>>>;
+
 /// One `facesolve calib check` invocation.
 #[derive(Clone, Debug)]
 pub struct CheckRequest {
@@ -169,7 +172,7 @@ pub fn run(request: &CheckRequest) -> Result<CheckOutcome, PipelineError> {
     let bar = request
         .progress
         .then(|| crate::progress::bar(frames.len() as u64, "observe"));
-    let rows: Vec<Result<(Vec<Option<Vec<[f64; 2]>>>, usize), PipelineError>> = frames
+    let rows: Vec<Result<(Row, usize), PipelineError>> = frames
         .par_iter()
         .map(|&f| {
             let mut row = Vec::new();

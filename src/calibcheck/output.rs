@@ -38,7 +38,7 @@ fn correction_json(c: &Correction) -> Value {
 
 /// The correction a camera's corrected model carries: its own, or with two cameras the pair's
 /// relative change (applied to the second camera).
-fn correction_of<'a>(result: &'a CheckResult, c: usize) -> Option<&'a Correction> {
+fn correction_of(result: &CheckResult, c: usize) -> Option<&Correction> {
     result.cameras[c].correction.as_ref().or_else(|| {
         (result.cameras.len() == 2 && c == 1)
             .then(|| result.pairs[0].relative_change.as_ref())
