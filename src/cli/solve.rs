@@ -67,7 +67,7 @@ pub struct SolveArgs {
     photometric_sigma: Option<f64>,
 }
 
-fn parse_range(s: &str) -> Result<(i64, i64), String> {
+pub(crate) fn parse_range(s: &str) -> Result<(i64, i64), String> {
     let parse = |x: &str| {
         x.trim()
             .parse::<i64>()
