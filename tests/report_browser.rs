@@ -189,8 +189,12 @@ fn open_in_browser(page: &Path) -> Loaded {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "chromium failed: {stderr}");
     // Every console message of the page reaches stderr as ":CONSOLE"; the page has no script,
-    // so any is an error (a CSP violation, a broken image).
-    let console: Vec<&str> = stderr.lines().filter(|l| l.contains(":CONSOLE")).collect();
+    // so any is an error (a CSP violation, a broken image). Chromium's own pages (`chrome://`
+    // sources, e.g. its "slow network" notice on a loaded machine) are not the page's.
+    let console: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains(":CONSOLE") && !l.contains("source: chrome://"))
+        .collect();
     assert!(
         console.is_empty(),
         "{}: console output: {console:#?}",
