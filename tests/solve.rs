@@ -179,7 +179,13 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
     assert!(weights.starts_with("frame,jaw_rx") && weights.contains("smile_L"));
     // A rerun keeps every frame and re-runs no network: the observations are cached.
     let before = std::fs::read(run.join("frames/0003.json")).unwrap();
-    let out = ok(&["solve", &manifest(), "--out", run.to_str().unwrap()]);
+    let out = ok(&[
+        "solve",
+        &manifest(),
+        "--out",
+        run.to_str().unwrap(),
+        "--photometric",
+    ]);
     assert!(out.contains(&format!("{FRAMES} kept")), "{out}");
     assert_eq!(std::fs::read(run.join("frames/0003.json")).unwrap(), before);
 }
