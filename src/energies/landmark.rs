@@ -726,23 +726,30 @@ fn window(crop: &FaceCrop, size: usize) -> CropWindow {
 /// The robust map of one residual pair, `g(r) = sqrt(rho(|r|^2)) r / |r|`, and `dg/dr`.
 /// `|g|^2 = rho(|r|^2)`; for the trivial loss `g = r`.
 pub(crate) fn robust_pair(loss: &Loss, r: [f64; 2]) -> ([f64; 2], [[f64; 2]; 2]) {
+    robust_map(loss, r)
+}
+
+/// The robust map of one residual vector of any length (a landmark's pair, a pixel's colour
+/// triple): `g(r) = sqrt(rho(|r|^2)) r / |r|` and `dg/dr`, so `|g|^2 = rho(|r|^2)`.
+pub(crate) fn robust_map<const N: usize>(loss: &Loss, r: [f64; N]) -> ([f64; N], [[f64; N]; N]) {
+    let identity: [[f64; N]; N] =
+        std::array::from_fn(|a| std::array::from_fn(|b| if a == b { 1.0 } else { 0.0 }));
     if loss.is_trivial() {
-        return (r, [[1.0, 0.0], [0.0, 1.0]]);
+        return (r, identity);
     }
-    let s = r[0] * r[0] + r[1] * r[1];
+    let s: f64 = r.iter().map(|v| v * v).sum();
     let [rho, rho1, _] = loss.evaluate(s);
     if s < 1e-300 {
         let k = rho1.max(0.0).sqrt();
-        return ([k * r[0], k * r[1]], [[k, 0.0], [0.0, k]]);
+        return (r.map(|v| k * v), identity.map(|row| row.map(|v| k * v)));
     }
     // phi(s) = sqrt(rho / s): g = phi r, dg/dr = phi I + 2 phi'(s) r r^T.
     let phi = (rho / s).max(0.0).sqrt();
     let dphi = (rho1 * s - rho) / (2.0 * s * s * phi.max(1e-300));
-    let g = [phi * r[0], phi * r[1]];
-    let dg = [
-        [phi + 2.0 * dphi * r[0] * r[0], 2.0 * dphi * r[0] * r[1]],
-        [2.0 * dphi * r[1] * r[0], phi + 2.0 * dphi * r[1] * r[1]],
-    ];
+    let g = r.map(|v| phi * v);
+    let dg = std::array::from_fn(|a| {
+        std::array::from_fn(|b| identity[a][b] * phi + 2.0 * dphi * r[a] * r[b])
+    });
     (g, dg)
 }
 

@@ -23,7 +23,9 @@ use facesolve_calib::PinholeCamera;
 use facesolve_cameras::LinearImage;
 
 use super::EnergyError;
-use super::landmark::{Appearance, EvalTimes, RigBlocks, check_blocks, resample_window};
+use super::landmark::{
+    Appearance, EvalTimes, RigBlocks, check_blocks, resample_window, robust_map,
+};
 use crate::networks::crop::FaceCrop;
 use crate::render::{
     Background, CropWindow, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages,
@@ -325,26 +327,9 @@ impl PhotometricBlock {
     }
 }
 
-/// The robust map of one residual triple, `g(r) = sqrt(rho(|r|^2)) r / |r|`, and `dg/dr`
-/// (the landmark pairs' map in three dimensions).
+/// The robust map of one pixel's colour residual triple.
 fn robust_triple(loss: &Loss, r: [f64; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
-    let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    if loss.is_trivial() {
-        return (r, identity);
-    }
-    let s = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-    let [rho, rho1, _] = loss.evaluate(s);
-    if s < 1e-300 {
-        let k = rho1.max(0.0).sqrt();
-        return (r.map(|v| k * v), identity.map(|row| row.map(|v| k * v)));
-    }
-    let phi = (rho / s).max(0.0).sqrt();
-    let dphi = (rho1 * s - rho) / (2.0 * s * s * phi.max(1e-300));
-    let g = r.map(|v| phi * v);
-    let dg = std::array::from_fn(|a| {
-        std::array::from_fn(|b| identity[a][b] * phi + 2.0 * dphi * r[a] * r[b])
-    });
-    (g, dg)
+    robust_map(loss, r)
 }
 
 impl CostFunction for PhotometricBlock {
