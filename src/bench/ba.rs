@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::solver::{CostFunction, Loss, ParameterBlockId, Problem};
+use crate::solver::{CostError, CostFunction, Loss, ParameterBlockId, Problem};
 
 #[derive(Clone, Debug)]
 pub struct BaSpec {
@@ -186,19 +186,19 @@ impl CostFunction for Reprojection {
         p: &[&[f64]],
         res: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let cam = p[0];
         let r = Vector3::new(cam[0], cam[1], cam[2]);
         let x = Vector3::new(p[1][0], p[1][1], p[1][2]);
         let rot = rodrigues(&r);
         let xc = rot * x + Vector3::new(cam[3], cam[4], cam[5]);
         if xc.z <= 0.0 {
-            return false;
+            return Err(CostError::new("point behind the camera"));
         }
         let f = self.focal;
         res[0] = f * xc.x / xc.z - self.u;
         res[1] = f * xc.y / xc.z - self.v;
-        let Some(jac) = jac else { return true };
+        let Some(jac) = jac else { return Ok(()) };
         // dq/dx_cam
         let iz = 1.0 / xc.z;
         let dq = nalgebra::Matrix2x3::new(
@@ -235,7 +235,7 @@ impl CostFunction for Reprojection {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::solver::{CostFunction, Loss, ParameterBlockId, Problem};
+use crate::solver::{CostError, CostFunction, Loss, ParameterBlockId, Problem};
 
 #[derive(Clone, Debug)]
 pub struct ChainSpec {
@@ -136,7 +136,7 @@ impl CostFunction for ChainDataCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let n = self.y.len();
         let x = p[0];
         for k in 0..n {
@@ -152,7 +152,7 @@ impl CostFunction for ChainDataCost {
                 j[k * n + k] += 3.0 * self.beta * x[k] * x[k];
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -175,7 +175,7 @@ impl CostFunction for ChainCouplingCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let n = self.sizes[0];
         let mut dr = vec![0.0; n];
         for k in 0..n {
@@ -193,7 +193,7 @@ impl CostFunction for ChainCouplingCost {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 

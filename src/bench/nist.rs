@@ -7,7 +7,7 @@
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
-use crate::solver::{CostFunction, Loss, ParameterBlockId, Problem};
+use crate::solver::{CostError, CostFunction, Loss, ParameterBlockId, Problem};
 
 #[derive(Debug, thiserror::Error)]
 pub enum NistError {
@@ -499,10 +499,17 @@ impl CostFunction for NistResidual {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let grad = jac.and_then(|j| j[0].as_deref_mut());
         r[0] = self.model.eval(p[0], &self.x, grad) - self.y;
-        r[0].is_finite()
+        if r[0].is_finite() {
+            Ok(())
+        } else {
+            Err(CostError::new(format!(
+                "the model is not finite at x = {:?}",
+                self.x
+            )))
+        }
     }
 }
 

@@ -11,7 +11,7 @@ use facesolve_calib::{PinholeCamera, RigidTransform};
 use nalgebra::Vector3;
 
 use super::geometry::{View, triangulate_frame};
-use crate::solver::{CostFunction, Loss, Problem, SolverOptions};
+use crate::solver::{CostError, CostFunction, Loss, Problem, SolverOptions};
 
 /// A landmark seen by the moved camera: residual of the point and the update.
 struct MovedCost {
@@ -52,13 +52,13 @@ impl CostFunction for MovedCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let Some((res, rt, pc)) = self.residual(p[0], p[1]) else {
-            return false;
+            return Err(CostError::new("point behind the camera"));
         };
         r.copy_from_slice(&res);
         let Some(jac) = jac else {
-            return true;
+            return Ok(());
         };
         if let Some(j) = jac[0].as_deref_mut() {
             let d = self.camera.project_jacobian(&pc) * rt.matrix() * self.scale;
@@ -77,11 +77,11 @@ impl CostFunction for MovedCost {
                 let d0 = d[k];
                 d[k] = d0 + h;
                 let Some((rp, _, _)) = self.residual(p[0], &d) else {
-                    return false;
+                    return Err(CostError::new("point behind the camera"));
                 };
                 d[k] = d0 - h;
                 let Some((rm, _, _)) = self.residual(p[0], &d) else {
-                    return false;
+                    return Err(CostError::new("point behind the camera"));
                 };
                 d[k] = d0;
                 for a in 0..2 {
@@ -89,7 +89,7 @@ impl CostFunction for MovedCost {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -112,13 +112,13 @@ impl CostFunction for HeldCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let pc = self
             .camera
             .rt_cam_ref
             .apply(&Vector3::new(p[0][0], p[0][1], p[0][2]));
         if pc.z <= 1e-9 {
-            return false;
+            return Err(CostError::new("point behind the camera"));
         }
         let q = self.camera.project(&pc);
         r[0] = (q.x - self.target[0]) * self.scale;
@@ -134,7 +134,7 @@ impl CostFunction for HeldCost {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -157,7 +157,7 @@ impl CostFunction for GaugeCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let t = Vector3::new(p[0][3], p[0][4], p[0][5]);
         r[0] = self.stiffness * self.direction.dot(&t);
         if let Some(jac) = jac
@@ -168,7 +168,7 @@ impl CostFunction for GaugeCost {
                 j[3 + k] = self.stiffness * self.direction[k];
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -192,7 +192,7 @@ impl CostFunction for TranslationPrior {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         for k in 0..3 {
             r[k] = p[0][3 + k] / self.sigma;
         }
@@ -204,7 +204,7 @@ impl CostFunction for TranslationPrior {
                 j[k * 6 + 3 + k] = 1.0 / self.sigma;
             }
         }
-        true
+        Ok(())
     }
 }
 

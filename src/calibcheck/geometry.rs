@@ -6,7 +6,7 @@
 use facesolve_calib::{PinholeCamera, RigidTransform};
 use nalgebra::{Matrix3, Matrix4, Vector2, Vector3};
 
-use crate::solver::{CostFunction, Loss, Problem, SolverOptions};
+use crate::solver::{CostError, CostFunction, Loss, Problem, SolverOptions};
 
 /// One camera's landmark observation of a frame.
 #[derive(Clone, Copy, Debug)]
@@ -79,11 +79,11 @@ impl CostFunction for PointCost {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let x = Vector3::new(p[0][0], p[0][1], p[0][2]);
         let pc = self.camera.rt_cam_ref.apply(&x);
         if pc.z <= 1e-9 {
-            return false;
+            return Err(CostError::new("point behind the camera"));
         }
         let q = self.camera.project(&pc);
         r[0] = (q.x - self.target[0]) * self.scale;
@@ -99,7 +99,7 @@ impl CostFunction for PointCost {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 

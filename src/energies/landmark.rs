@@ -21,7 +21,6 @@
 use std::sync::Arc;
 
 use facesolve_calib::PinholeCamera;
-use nalgebra::Vector2;
 
 use super::EnergyError;
 use super::encode::{encode_render, encode_tangent};
@@ -32,11 +31,11 @@ use crate::networks::landmarks::{
     LandmarkNetwork, PointTangents, landmarks_in_plate, landmarks_jvp_in_plate,
 };
 use crate::render::{
-    Albedo, Background, CropWindow, MeshTopology, ParameterSet, RenderOptions, Renderer, Scene,
-    ShLighting, TangentImages, crop_camera,
+    Albedo, Background, MeshTopology, ParameterSet, RenderOptions, Renderer, Scene, ShLighting,
+    TangentImages, crop_camera,
 };
 use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
-use crate::solver::{CostFunction, Loss};
+use crate::solver::{CostError, CostFunction, Loss};
 use facesolve_cameras::LinearImage;
 
 /// An encoded render and, when derivatives were asked for, its encoded tangent images.
@@ -297,7 +296,7 @@ impl LandmarkBlock {
         }
         // The crop cameras must exist (a rolled crop needs square pixels).
         for c in &observation.crops {
-            crop_camera(&camera, &window(c, network.input_size()))
+            crop_camera(&camera, c, network.input_size() as u32)
                 .map_err(|e| invalid(e.to_string()))?;
         }
         let sizes = check_blocks(&rig, &blocks, &base).map_err(invalid)?;
@@ -343,7 +342,7 @@ impl LandmarkBlock {
             .observation
             .crops
             .iter()
-            .map(|c| Background::Image(resample_window(&full, &window(c, size))))
+            .map(|c| Background::Image(resample_window(&full, c, size as u32)))
             .collect();
         self.plate_background = Some(PlateBackground {
             full: Background::Image(full),
@@ -527,7 +526,7 @@ impl LandmarkBlock {
         for (c, crop) in obs.crops.iter().enumerate() {
             let (pts, dp): (Vec<[f64; 2]>, Option<PointTangents>) = match &full {
                 None => {
-                    let camera = crop_camera(&self.camera, &window(crop, size))
+                    let camera = crop_camera(&self.camera, crop, size as u32)
                         .map_err(|e| self.err_render(e))?;
                     let background = self
                         .plate_background
@@ -712,17 +711,6 @@ pub(crate) fn check_blocks(
     Ok(blocks.0.iter().map(RigBlock::size).collect())
 }
 
-/// A crop as a render window at the network's resolution (the same map, docs/conventions.md
-/// "Crop windows").
-fn window(crop: &FaceCrop, size: usize) -> CropWindow {
-    CropWindow {
-        centre: Vector2::new(crop.centre[0], crop.centre[1]),
-        side: crop.size,
-        rotation: crop.roll,
-        resolution: size as u32,
-    }
-}
-
 /// The robust map of one residual pair, `g(r) = sqrt(rho(|r|^2)) r / |r|`, and `dg/dr`.
 /// `|g|^2 = rho(|r|^2)`; for the trivial loss `g = r`.
 pub(crate) fn robust_pair(loss: &Loss, r: [f64; 2]) -> ([f64; 2], [[f64; 2]; 2]) {
@@ -753,20 +741,21 @@ pub(crate) fn robust_map<const N: usize>(loss: &Loss, r: [f64; N]) -> ([f64; N],
     (g, dg)
 }
 
-/// Resamples `image` through a crop window (bilinear, clamped at the border): the plate as the
-/// crop camera sees it.
+/// Resamples `image` through `crop` at `n` x `n` pixels (bilinear, clamped at the border): the
+/// plate as the crop camera sees it.
 pub(crate) fn resample_window(
     image: &crate::render::RgbImage,
-    w: &CropWindow,
+    crop: &FaceCrop,
+    n: u32,
 ) -> crate::render::RgbImage {
-    let n = w.resolution;
+    let to_plate = crop.crop_to_plate(n as usize);
     let (iw, ih) = (image.width as i64, image.height as i64);
     let at = |x: i64, y: i64| image.pixels[(y.clamp(0, ih - 1) * iw + x.clamp(0, iw - 1)) as usize];
     let pixels = (0..n * n)
         .map(|k| {
-            let q = w.to_frame(&Vector2::new((k % n) as f64, (k / n) as f64));
-            let (x0, y0) = (q.x.floor(), q.y.floor());
-            let (fx, fy) = (q.x - x0, q.y - y0);
+            let [qx, qy] = to_plate.apply([(k % n) as f64, (k / n) as f64]);
+            let (x0, y0) = (qx.floor(), qy.floor());
+            let (fx, fy) = (qx - x0, qy - y0);
             let (x0, y0) = (x0 as i64, y0 as i64);
             let (a, b, c, d) = (
                 at(x0, y0),
@@ -801,27 +790,11 @@ impl CostFunction for LandmarkBlock {
         parameters: &[&[f64]],
         residuals: &mut [f64],
         jacobians: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
-        let want: Vec<bool> = match &jacobians {
-            Some(j) => j.iter().map(Option::is_some).collect(),
-            None => vec![false; self.sizes.len()],
-        };
-        let eval = match self.evaluate_full(parameters, &want) {
-            Ok(e) => e,
-            Err(e) => {
-                tracing::warn!("landmark block: {e}");
-                return false;
-            }
-        };
-        residuals.copy_from_slice(&eval.residuals);
-        if let Some(jac) = jacobians {
-            for (dst, src) in jac.iter_mut().zip(eval.jacobians) {
-                if let (Some(dst), Some(src)) = (dst.as_deref_mut(), src) {
-                    dst.copy_from_slice(&src);
-                }
-            }
-        }
-        eval.residuals.iter().all(|v| v.is_finite())
+    ) -> Result<(), CostError> {
+        super::evaluate_into(self.sizes.len(), residuals, jacobians, |want| {
+            self.evaluate_full(parameters, want)
+                .map(|e| (e.residuals, e.jacobians))
+        })
     }
 }
 
@@ -1116,7 +1089,7 @@ mod tests {
         let mut r = vec![0.0; 8];
         let mut j = vec![0.0; 48];
         let mut jac = [Some(j.as_mut_slice())];
-        assert!(block.evaluate(&[&v[0]], &mut r, Some(&mut jac)));
+        block.evaluate(&[&v[0]], &mut r, Some(&mut jac)).unwrap();
         assert_eq!(r, eval.residuals);
         assert!(j.iter().any(|x| *x != 0.0));
     }
@@ -1168,9 +1141,10 @@ mod tests {
         .unwrap()
         .to_string();
         assert!(e.contains("5 landmark weights for 4"), "{e}");
-        // A wrongly sized parameter block fails the evaluation instead of panicking.
+        // A wrongly sized parameter block fails the evaluation, saying why, instead of panicking.
         let block = f.block(RigBlocks::rigid()).unwrap();
         let mut r = vec![0.0; 8];
-        assert!(!block.evaluate(&[&[0.0; 3]], &mut r, None));
+        let why = block.evaluate(&[&[0.0; 3]], &mut r, None).unwrap_err();
+        assert!(why.reason.contains("size"), "{why}");
     }
 }

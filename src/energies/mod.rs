@@ -86,6 +86,36 @@ pub use weights::{FACEMESH_FACE_OVAL, LandmarkWeights};
 
 use std::path::PathBuf;
 
+use crate::solver::CostError;
+
+/// Residuals and, per parameter block asked for, the row-major `residuals x size` Jacobian.
+pub type BlockEval = (Vec<f64>, Vec<Option<Vec<f64>>>);
+
+/// The [`crate::solver::CostFunction::evaluate`] adapter of the energy blocks: asks `evaluate`
+/// for the Jacobians the solver wants (of `blocks` parameter blocks), copies what it gives into
+/// the solver's buffers, and turns its error into the reason the solver reports.
+pub(crate) fn evaluate_into(
+    blocks: usize,
+    residuals: &mut [f64],
+    jacobians: Option<&mut [Option<&mut [f64]>]>,
+    evaluate: impl FnOnce(&[bool]) -> Result<BlockEval, EnergyError>,
+) -> Result<(), CostError> {
+    let want: Vec<bool> = match &jacobians {
+        Some(j) => j.iter().map(Option::is_some).collect(),
+        None => vec![false; blocks],
+    };
+    let (r, jac) = evaluate(&want).map_err(|e| CostError::new(e.to_string()))?;
+    residuals.copy_from_slice(&r);
+    if let Some(dst) = jacobians {
+        for (d, s) in dst.iter_mut().zip(jac) {
+            if let (Some(d), Some(s)) = (d.as_deref_mut(), s) {
+                d.copy_from_slice(&s);
+            }
+        }
+    }
+    Ok(())
+}
+
 /// What failed while building or evaluating a deep-energy term. Names the camera and frame.
 #[derive(Debug, thiserror::Error)]
 pub enum EnergyError {

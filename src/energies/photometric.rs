@@ -28,14 +28,10 @@ use super::landmark::{
 };
 use crate::networks::crop::FaceCrop;
 use crate::render::{
-    Background, CropWindow, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages,
-    crop_camera,
+    Background, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages, crop_camera,
 };
 use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
-use crate::solver::{CostFunction, Loss};
-
-/// Residuals and, per parameter block asked for, the row-major `residuals x size` Jacobian.
-pub type PhotometricEval = (Vec<f64>, Vec<Option<Vec<f64>>>);
+use crate::solver::{CostError, CostFunction, Loss};
 
 /// The photometric energy of one camera at one frame as a solver residual block.
 pub struct PhotometricBlock {
@@ -113,17 +109,16 @@ impl PhotometricBlock {
         // render into it equals the full-frame render there.
         let n = (crop.size.ceil().max(1.0) as u32).min(max_resolution);
         let half = (n as f64 - 1.0) / 2.0;
-        let window = CropWindow {
-            centre: nalgebra::Vector2::new(
+        let window = FaceCrop {
+            centre: [
                 (crop.centre[0] - half).round() + half,
                 (crop.centre[1] - half).round() + half,
-            ),
-            side: n as f64,
-            rotation: 0.0,
-            resolution: n,
+            ],
+            size: n as f64,
+            roll: 0.0,
         };
-        let window_camera = crop_camera(&camera, &window).map_err(|e| invalid(e.to_string()))?;
-        let target = Background::Image(resample_window(&RgbImage::from_linear(plate), &window));
+        let window_camera = crop_camera(&camera, &window, n).map_err(|e| invalid(e.to_string()))?;
+        let target = Background::Image(resample_window(&RgbImage::from_linear(plate), &window, n));
         Ok(Self {
             rig,
             topology,
@@ -192,7 +187,7 @@ impl PhotometricBlock {
         &self,
         parameters: &[&[f64]],
         want: &[bool],
-    ) -> Result<PhotometricEval, EnergyError> {
+    ) -> Result<super::BlockEval, EnergyError> {
         let invalid = |message: String| EnergyError::Invalid {
             camera: self.label.0.clone(),
             frame: self.label.1,
@@ -347,27 +342,10 @@ impl CostFunction for PhotometricBlock {
         parameters: &[&[f64]],
         residuals: &mut [f64],
         jacobians: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
-        let want: Vec<bool> = match &jacobians {
-            Some(j) => j.iter().map(Option::is_some).collect(),
-            None => vec![false; self.sizes.len()],
-        };
-        let (r, jac) = match self.evaluate_full(parameters, &want) {
-            Ok(e) => e,
-            Err(e) => {
-                tracing::warn!("photometric block: {e}");
-                return false;
-            }
-        };
-        residuals.copy_from_slice(&r);
-        if let Some(dst) = jacobians {
-            for (d, s) in dst.iter_mut().zip(jac) {
-                if let (Some(d), Some(s)) = (d.as_deref_mut(), s) {
-                    d.copy_from_slice(&s);
-                }
-            }
-        }
-        r.iter().all(|v| v.is_finite())
+    ) -> Result<(), CostError> {
+        super::evaluate_into(self.sizes.len(), residuals, jacobians, |want| {
+            self.evaluate_full(parameters, want)
+        })
     }
 }
 

@@ -2,7 +2,7 @@
 //! weights (`r = sqrt(lambda) w`, Bao et al. Sec. 5) and its prior tying the head pose to the
 //! rigid stage's result (`r = (x - x_rigid) / sigma`). Units: docs/conventions.md, "Priors".
 
-use crate::solver::CostFunction;
+use crate::solver::{CostError, CostFunction};
 
 /// `r_i = s_i (x_i - target_i)` over one parameter block, with `s_i = 1 / sigma_i`.
 #[derive(Clone, Debug)]
@@ -55,7 +55,7 @@ impl CostFunction for PriorBlock {
         parameters: &[&[f64]],
         residuals: &mut [f64],
         jacobians: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let x = parameters[0];
         let n = self.target.len();
         for i in 0..n {
@@ -69,7 +69,7 @@ impl CostFunction for PriorBlock {
                 j[i * n + i] = self.scale[i];
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -82,12 +82,12 @@ mod tests {
     fn prior_residuals_and_jacobian() {
         let p = PriorBlock::new(vec![1.0, -2.0], &[0.5, 2.0]).unwrap();
         let mut r = [0.0; 2];
-        assert!(p.evaluate(&[&[2.0, 0.0]], &mut r, None));
+        p.evaluate(&[&[2.0, 0.0]], &mut r, None).unwrap();
         assert_eq!(r, [2.0, 1.0]);
         assert!(max_jacobian_error(&p, &[&[0.3, 0.7]], 1e-6) < 1e-9);
         let l2 = PriorBlock::l2(3, 4.0).unwrap();
         let mut r = [0.0; 3];
-        l2.evaluate(&[&[1.0, 0.5, -1.0]], &mut r, None);
+        l2.evaluate(&[&[1.0, 0.5, -1.0]], &mut r, None).unwrap();
         assert_eq!(r, [2.0, 1.0, -2.0]);
         assert!(PriorBlock::new(vec![0.0], &[0.0]).is_none());
         assert!(PriorBlock::l2(2, -1.0).is_none());

@@ -13,7 +13,7 @@ use facesolve_calib::PinholeCamera;
 use super::PipelineError;
 use crate::energies::{LandmarkWeights, PlateObservation};
 use crate::rig::{EulerXyz, Pose};
-use crate::solver::{CostFunction, Loss, Problem, SolverOptions};
+use crate::solver::{CostError, CostFunction, Loss, Problem, SolverOptions};
 
 /// One camera's view of a frame for PnP: the undistorted pinhole and its observation.
 pub struct PnpView<'a> {
@@ -133,7 +133,7 @@ impl CostFunction for Reprojection {
         parameters: &[&[f64]],
         residuals: &mut [f64],
         jacobians: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let p = parameters[0];
         let e = EulerXyz::new(p[0], p[1], p[2]);
         let r = e.matrix();
@@ -145,7 +145,7 @@ impl CostFunction for Reprojection {
         for (k, (x, q, w)) in self.points.iter().enumerate() {
             let xc = rc * (r * x + t) + tc;
             if xc.z <= 1e-6 {
-                return false;
+                return Err(CostError::new("point behind the camera"));
             }
             let s = w.sqrt();
             let proj = self.camera.project(&xc);
@@ -164,7 +164,7 @@ impl CostFunction for Reprojection {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -207,7 +207,7 @@ pub fn pnp_joint(model: &LandmarkModel, views: &[PnpView]) -> Result<PnpFit, Pip
         let mut d: Vec<f64> = Vec::new();
         for b in &blocks {
             let mut r = vec![0.0; b.num_residuals()];
-            if !b.evaluate(&[&x], &mut r, None) {
+            if b.evaluate(&[&x], &mut r, None).is_err() {
                 return f64::INFINITY;
             }
             for (k, (_, _, w)) in b.points.iter().enumerate() {

@@ -274,6 +274,12 @@ pub struct StageRecord {
     pub rotation_xyz_rad: [f64; 3],
     #[serde(default)]
     pub translation_m: [f64; 3],
+    /// Trial steps at which a residual block could not be evaluated, and the last block's
+    /// reason (a camera's render or network failing at a candidate pose, for example).
+    #[serde(default)]
+    pub failed_evaluations: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_evaluation_failure: Option<String>,
 }
 
 /// What every frame's solve shares.
@@ -516,6 +522,11 @@ impl FrameSolver {
             iterations: summary.num_iterations(),
             accepted: summary.num_successful_steps,
             termination: format!("{:?}", summary.termination),
+            failed_evaluations: summary.num_failed_evaluations,
+            last_evaluation_failure: summary
+                .last_evaluation_failure
+                .as_ref()
+                .map(ToString::to_string),
             seconds: start.elapsed().as_secs_f64(),
             network_seconds: times.network_seconds(),
             render_seconds: times.render_seconds(),

@@ -23,7 +23,7 @@ mod texture;
 
 use facesolve_calib::PinholeCamera;
 
-pub use crop::{CropWindow, crop_camera};
+pub use crop::crop_camera;
 pub use forward::TangentImages;
 pub use geometry::MeshTopology;
 pub use reverse::Gradient;

@@ -8,6 +8,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::*;
 use crate::mesh::{TriangleMesh, VertexTangents};
+use crate::networks::crop::FaceCrop;
 
 fn camera(w: u32, h: u32, f: f64) -> PinholeCamera {
     PinholeCamera {
@@ -755,13 +756,12 @@ fn crop_render_equals_the_cropped_full_render() {
             Box::new(|i: u32, j: u32| (ox as u32 + (n - 1 - j), oy as u32 + i)),
         ),
     ] {
-        let crop = CropWindow {
-            centre,
-            side: n as f64,
-            rotation,
-            resolution: n,
+        let crop = FaceCrop {
+            centre: [centre.x, centre.y],
+            size: n as f64,
+            roll: rotation,
         };
-        let cc = crop_camera(&cam, &crop).unwrap();
+        let cc = crop_camera(&cam, &crop, n).unwrap();
         let img = Renderer::new(cc, RenderOptions::default())
             .render(&setup.scene())
             .unwrap()

@@ -9,12 +9,10 @@
 /// `num_residuals × parameter_block_sizes()[i]` (row k holds ∂r_k/∂x). Entries are `None` for
 /// blocks held constant, which need no derivatives.
 ///
-/// Return `false` when the residuals cannot be evaluated at these parameters (outside the
-/// model's domain, a point behind a camera): the solver then rejects the step that led there,
-/// as Ceres does. Implementations must be `Send + Sync`: blocks are evaluated in parallel.
-// Issue 13 asks for `evaluate` to return a `Result` carrying why a block failed. That changes
-// every implementation (the energies' blocks included), so it is left to the change that lands
-// the solve pipeline together with those blocks; until then a failing block logs its reason.
+/// Return a [`CostError`] saying why when the residuals cannot be evaluated at these
+/// parameters (outside the model's domain, a point behind a camera): the solver then rejects
+/// the step that led there, as Ceres does, and its [`Summary`](super::Summary) keeps the
+/// reason. Implementations must be `Send + Sync`: blocks are evaluated in parallel.
 pub trait CostFunction: Send + Sync {
     fn num_residuals(&self) -> usize;
     fn parameter_block_sizes(&self) -> &[usize];
@@ -23,7 +21,30 @@ pub trait CostFunction: Send + Sync {
         parameters: &[&[f64]],
         residuals: &mut [f64],
         jacobians: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool;
+    ) -> Result<(), CostError>;
+}
+
+/// Why a residual block could not be evaluated at some parameters.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{reason}")]
+pub struct CostError {
+    pub reason: String,
+}
+
+impl CostError {
+    pub fn new(reason: impl Into<String>) -> Self {
+        CostError {
+            reason: reason.into(),
+        }
+    }
+}
+
+/// A failed evaluation of a problem: which residual block, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("residual block {block}: {reason}")]
+pub struct EvaluationFailure {
+    pub block: usize,
+    pub reason: String,
 }
 
 /// Central-difference check of a cost function's Jacobians at `parameters`; returns the largest
@@ -36,7 +57,10 @@ pub fn max_jacobian_error(cost: &dyn CostFunction, parameters: &[&[f64]], step: 
     {
         let mut jac: Vec<Option<&mut [f64]>> =
             storage.iter_mut().map(|v| Some(v.as_mut_slice())).collect();
-        if !cost.evaluate(parameters, &mut residuals, Some(&mut jac)) {
+        if cost
+            .evaluate(parameters, &mut residuals, Some(&mut jac))
+            .is_err()
+        {
             return f64::INFINITY;
         }
     }
@@ -51,12 +75,12 @@ pub fn max_jacobian_error(cost: &dyn CostFunction, parameters: &[&[f64]], step: 
             owned[b][c] = x0 + h;
             let ok_p = {
                 let refs: Vec<&[f64]> = owned.iter().map(|v| v.as_slice()).collect();
-                cost.evaluate(&refs, &mut rp, None)
+                cost.evaluate(&refs, &mut rp, None).is_ok()
             };
             owned[b][c] = x0 - h;
             let ok_m = {
                 let refs: Vec<&[f64]> = owned.iter().map(|v| v.as_slice()).collect();
-                cost.evaluate(&refs, &mut rm, None)
+                cost.evaluate(&refs, &mut rm, None).is_ok()
             };
             owned[b][c] = x0;
             if !(ok_p && ok_m) {

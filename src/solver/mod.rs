@@ -20,14 +20,14 @@
 //! Fit y = b₁ exp(b₂ x) to data, with a Huber loss and the rate bounded:
 //!
 //! ```
-//! use facesolve::solver::{CostFunction, Loss, Problem, SolverOptions, TerminationType};
+//! use facesolve::solver::{CostError, CostFunction, Loss, Problem, SolverOptions, TerminationType};
 //!
 //! struct ExpResidual { x: f64, y: f64 }
 //!
 //! impl CostFunction for ExpResidual {
 //!     fn num_residuals(&self) -> usize { 1 }
 //!     fn parameter_block_sizes(&self) -> &[usize] { &[2] }
-//!     fn evaluate(&self, p: &[&[f64]], r: &mut [f64], jac: Option<&mut [Option<&mut [f64]>]>) -> bool {
+//!     fn evaluate(&self, p: &[&[f64]], r: &mut [f64], jac: Option<&mut [Option<&mut [f64]>]>) -> Result<(), CostError> {
 //!         let (b1, b2) = (p[0][0], p[0][1]);
 //!         let e = (b2 * self.x).exp();
 //!         r[0] = b1 * e - self.y;
@@ -37,7 +37,7 @@
 //!                 j[1] = b1 * self.x * e;
 //!             }
 //!         }
-//!         true
+//!         Ok(())
 //!     }
 //! }
 //!
@@ -65,7 +65,7 @@ pub mod problem;
 mod sparse;
 pub mod summary;
 
-pub use cost::CostFunction;
+pub use cost::{CostError, CostFunction, EvaluationFailure};
 pub use loss::Loss;
 pub use options::{DoglegType, LinearSolverType, SolverOptions};
 pub use problem::{ParameterBlockId, Problem, ResidualBlockId};
@@ -81,12 +81,12 @@ pub enum SolverError {
     UnknownParameterBlock(usize),
     #[error("unknown residual block {0}")]
     UnknownResidualBlock(usize),
-    #[error("residual block {0} could not be evaluated")]
-    EvaluationFailed(usize),
-    #[error("the residuals or Jacobians are not finite at the initial point")]
-    EvaluationFailedAtStart,
-    #[error("the Jacobian could not be evaluated at an accepted point")]
-    JacobianEvaluationFailed,
+    #[error("could not be evaluated: {0}")]
+    EvaluationFailed(EvaluationFailure),
+    #[error("could not be evaluated at the initial point: {0}")]
+    EvaluationFailedAtStart(EvaluationFailure),
+    #[error("the Jacobian could not be evaluated at an accepted point: {0}")]
+    JacobianEvaluationFailed(EvaluationFailure),
     #[error("linear solver: {0}")]
     LinearSolver(String),
 }

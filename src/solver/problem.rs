@@ -311,9 +311,12 @@ impl Problem {
                 .iter()
                 .map(|id| self.parameters[id.0].values.as_slice())
                 .collect();
-            if !rb.cost.evaluate(&params, &mut r, None) {
-                return Err(SolverError::EvaluationFailed(i));
-            }
+            rb.cost.evaluate(&params, &mut r, None).map_err(|e| {
+                SolverError::EvaluationFailed(super::EvaluationFailure {
+                    block: i,
+                    reason: e.reason,
+                })
+            })?;
             let s: f64 = r.iter().map(|v| v * v).sum();
             total += 0.5 * rb.weight * rb.loss.evaluate(s)[0];
         }

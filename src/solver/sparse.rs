@@ -3,6 +3,7 @@
 
 use rayon::prelude::*;
 
+use super::cost::EvaluationFailure;
 use super::loss::Corrector;
 use super::problem::Problem;
 
@@ -205,8 +206,8 @@ impl Layout {
         out
     }
 
-    /// Evaluates all residual blocks in parallel at `x`, returning the cost, or `None` if a
-    /// block could not be evaluated or gave non-finite values. With `jac`, the residuals and
+    /// Evaluates all residual blocks in parallel at `x`, returning the cost, or the first
+    /// block that could not be evaluated or gave non-finite values, and why. With `jac`, the residuals and
     /// Jacobians written are the loss-corrected ones (see [`Corrector`]).
     pub fn evaluate(
         &self,
@@ -214,7 +215,7 @@ impl Layout {
         x: &[f64],
         residuals: &mut [f64],
         jac: Option<&mut [f64]>,
-    ) -> Option<f64> {
+    ) -> Result<f64, EvaluationFailure> {
         self.evaluate_keeping_raw(problem, x, residuals, jac, None)
     }
 
@@ -226,7 +227,7 @@ impl Layout {
         residuals: &mut [f64],
         jac: Option<&mut [f64]>,
         raw: Option<&mut [f64]>,
-    ) -> Option<f64> {
+    ) -> Result<f64, EvaluationFailure> {
         let nres = problem.residuals.len();
         let rslices = split_at_offsets(residuals, &self.res_offset);
         let jslices: Vec<Option<&mut [f64]>> = match jac {
@@ -249,7 +250,7 @@ impl Layout {
             .enumerate()
             .with_min_len(64)
             .map(|(ri, (r, (jac, raw)))| self.evaluate_block(problem, x, ri, r, jac, raw))
-            .try_reduce(|| 0.0, |a, b| Some(a + b))
+            .try_reduce(|| 0.0, |a, b| Ok(a + b))
     }
 
     fn evaluate_block(
@@ -260,7 +261,8 @@ impl Layout {
         r: &mut [f64],
         jac: Option<&mut [f64]>,
         raw: Option<&mut [f64]>,
-    ) -> Option<f64> {
+    ) -> Result<f64, EvaluationFailure> {
+        let fail = |reason: String| EvaluationFailure { block: ri, reason };
         let rb = &problem.residuals[ri];
         let nb = rb.blocks.len();
         let size = |i: usize| problem.parameters[rb.blocks[i].0].values.len();
@@ -300,15 +302,15 @@ impl Layout {
                 Some(parts)
             }
         };
-        if !rb.cost.evaluate(params, r, parts.as_deref_mut()) {
-            return None;
-        }
+        rb.cost
+            .evaluate(params, r, parts.as_deref_mut())
+            .map_err(|e| fail(e.reason))?;
         if let Some(raw) = raw {
             raw.copy_from_slice(r);
         }
         let s: f64 = r.iter().map(|v| v * v).sum();
         if !s.is_finite() {
-            return None;
+            return Err(fail("non-finite residuals".into()));
         }
         if let Some(parts) = &parts
             && parts
@@ -316,10 +318,10 @@ impl Layout {
                 .flatten()
                 .any(|j| j.iter().any(|v| !v.is_finite()))
         {
-            return None;
+            return Err(fail("non-finite Jacobian".into()));
         }
         if rb.loss.is_trivial() && rb.weight == 1.0 {
-            return Some(0.5 * s);
+            return Ok(0.5 * s);
         }
         let mut rho = rb.loss.evaluate(s);
         for v in &mut rho {
@@ -334,7 +336,7 @@ impl Layout {
             }
             c.correct_residuals(r);
         }
-        Some(0.5 * rho[0])
+        Ok(0.5 * rho[0])
     }
 
     /// cost(new) − cost(old) from raw residuals at two points, summed block by block from
@@ -550,7 +552,7 @@ impl Layout {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::{CostFunction, Loss};
+    use crate::solver::{CostError, CostFunction, Loss};
 
     /// r = A [x_a; x_b] − t over two blocks of sizes 2 and 3.
     struct Pair {
@@ -569,7 +571,7 @@ mod tests {
             p: &[&[f64]],
             r: &mut [f64],
             j: Option<&mut [Option<&mut [f64]>]>,
-        ) -> bool {
+        ) -> Result<(), CostError> {
             let x = [p[0][0], p[0][1], p[1][0], p[1][1], p[1][2]];
             for (rk, row) in r.iter_mut().zip(self.a.chunks_exact(5)) {
                 *rk = row.iter().zip(&x).map(|(a, x)| a * x).sum::<f64>() - 1.0;
@@ -586,7 +588,7 @@ mod tests {
                     }
                 }
             }
-            true
+            Ok(())
         }
     }
 

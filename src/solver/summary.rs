@@ -46,6 +46,10 @@ pub struct Summary {
     pub iterations: Vec<IterationSummary>,
     pub num_successful_steps: usize,
     pub num_unsuccessful_steps: usize,
+    /// Candidate points at which a residual block could not be evaluated (each a rejected
+    /// step), and the last such block with its reason.
+    pub num_failed_evaluations: usize,
+    pub last_evaluation_failure: Option<super::EvaluationFailure>,
     pub num_parameter_blocks: usize,
     pub num_parameters: usize,
     pub num_effective_parameter_blocks: usize,
@@ -192,6 +196,14 @@ impl Summary {
             "{:<28}{:>20}",
             "Unsuccessful steps", self.num_unsuccessful_steps
         );
+        if let Some(failure) = &self.last_evaluation_failure {
+            let _ = writeln!(
+                s,
+                "{:<28}{:>20}",
+                "Failed evaluations", self.num_failed_evaluations
+            );
+            let _ = writeln!(s, "{:<28}{failure}", "Last failure");
+        }
         let _ = writeln!(s, "{:<28}{:>20}", "Linear solves", self.num_linear_solves);
         let _ = writeln!(s);
         let t = |d: Duration| format!("{:.6}", d.as_secs_f64());

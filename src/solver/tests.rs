@@ -23,7 +23,7 @@ impl<F: Fn(&[f64], &mut [f64], Option<&mut [f64]>) + Send + Sync> CostFunction f
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let x: Vec<f64> = p.iter().flat_map(|b| b.iter().copied()).collect();
         let n = x.len();
         match jac {
@@ -44,7 +44,7 @@ impl<F: Fn(&[f64], &mut [f64], Option<&mut [f64]>) + Send + Sync> CostFunction f
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -265,7 +265,7 @@ impl CostFunction for Linear {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         let n = self.sizes[0];
         for (k, rk) in r.iter_mut().enumerate() {
             *rk = (0..n).map(|c| self.a[k * n + c] * p[0][c]).sum::<f64>() - self.t[k];
@@ -275,7 +275,7 @@ impl CostFunction for Linear {
         {
             j.copy_from_slice(&self.a);
         }
-        true
+        Ok(())
     }
 }
 
@@ -406,6 +406,77 @@ fn infeasible_start_and_bad_sizes_are_errors() {
     );
 }
 
+/// r = sqrt(x) − 1, defined for x > 0.5 only: the domain-error case of `CostFunction`.
+struct SqrtAboveHalf;
+
+impl CostFunction for SqrtAboveHalf {
+    fn num_residuals(&self) -> usize {
+        1
+    }
+    fn parameter_block_sizes(&self) -> &[usize] {
+        &[1]
+    }
+    fn evaluate(
+        &self,
+        p: &[&[f64]],
+        r: &mut [f64],
+        jac: Option<&mut [Option<&mut [f64]>]>,
+    ) -> Result<(), CostError> {
+        let x = p[0][0];
+        if x <= 0.5 {
+            return Err(CostError::new(format!("x = {x} is at or below 0.5")));
+        }
+        r[0] = x.sqrt() - 1.0;
+        if let Some(j) = jac.and_then(|j| j[0].as_deref_mut()) {
+            j[0] = 0.5 / x.sqrt();
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_block_outside_its_domain_rejects_the_step_and_says_why() {
+    // From x = 4 the Gauss-Newton step lands on x = 0, outside the block's domain: the step is
+    // rejected, the radius shrinks, the solve still reaches x = 1, and the summary says why.
+    let mut p = Problem::new();
+    let x = p.add_parameter_block(&[4.0]);
+    p.add_residual_block(SqrtAboveHalf, Loss::Trivial, &[x])
+        .unwrap();
+    let summary = p
+        .solve(&SolverOptions {
+            initial_trust_region_radius: 1e6,
+            jacobi_scaling: false,
+            ..tight()
+        })
+        .unwrap();
+    assert!(
+        (p.parameters(x)[0] - 1.0).abs() < 1e-8,
+        "{}",
+        summary.full_report()
+    );
+    assert!(summary.num_failed_evaluations >= 1);
+    let failure = summary
+        .last_evaluation_failure
+        .as_ref()
+        .expect("a failure kept");
+    assert_eq!(failure.block, 0);
+    assert!(failure.reason.contains("below 0.5"), "{failure}");
+    assert!(summary.full_report().contains("below 0.5"));
+
+    // At the start there is no step to reject: the error carries the block and the reason.
+    let mut p = Problem::new();
+    let x = p.add_parameter_block(&[0.25]);
+    p.add_residual_block(SqrtAboveHalf, Loss::Trivial, &[x])
+        .unwrap();
+    let e = p.solve(&tight()).unwrap_err().to_string();
+    assert!(
+        e.contains("residual block 0") && e.contains("below 0.5"),
+        "{e}"
+    );
+    let e = p.cost().unwrap_err().to_string();
+    assert!(e.contains("below 0.5"), "{e}");
+}
+
 /// r = x_a − x_b − d between two scalar blocks.
 struct Diff(f64);
 
@@ -421,7 +492,7 @@ impl CostFunction for Diff {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         r[0] = p[0][0] - p[1][0] - self.0;
         if let Some(jac) = jac {
             if let Some(j) = jac[0].as_deref_mut() {
@@ -431,7 +502,7 @@ impl CostFunction for Diff {
                 j[0] = -1.0;
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -479,7 +550,7 @@ impl CostFunction for LinePoint {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         r[0] = p[0][0] * self.0 + p[0][1] - self.1;
         if let Some(jac) = jac
             && let Some(j) = jac[0].as_deref_mut()
@@ -487,7 +558,7 @@ impl CostFunction for LinePoint {
             j[0] = self.0;
             j[1] = 1.0;
         }
-        true
+        Ok(())
     }
 }
 
@@ -687,7 +758,7 @@ fn one_linear_step_matches_dense_normal_equations() {
             p: &[&[f64]],
             r: &mut [f64],
             jac: Option<&mut [Option<&mut [f64]>]>,
-        ) -> bool {
+        ) -> Result<(), CostError> {
             for k in 0..3 {
                 r[k] = p[1][k] - p[0][k] - 0.1;
             }
@@ -701,7 +772,7 @@ fn one_linear_step_matches_dense_normal_equations() {
                     }
                 }
             }
-            true
+            Ok(())
         }
     }
     for f in 1..frames {

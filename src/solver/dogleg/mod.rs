@@ -74,6 +74,8 @@ pub(crate) fn solve(
         iterations: Vec::new(),
         num_successful_steps: 0,
         num_unsuccessful_steps: 0,
+        num_failed_evaluations: 0,
+        last_evaluation_failure: None,
         num_parameter_blocks: problem.num_parameter_blocks(),
         num_parameters: problem.num_parameters(),
         num_effective_parameter_blocks: layout.num_vars(),
@@ -114,11 +116,9 @@ pub(crate) fn solve(
     let mut cand = vec![0.0; layout.num_residuals()];
     // One evaluation gives the raw residuals and the corrected residuals and Jacobian.
     let t = Instant::now();
-    let Some(mut cost) =
-        layout.evaluate_keeping_raw(problem, &x, &mut residuals, Some(&mut jac), Some(&mut raw))
-    else {
-        return Err(SolverError::EvaluationFailedAtStart);
-    };
+    let mut cost = layout
+        .evaluate_keeping_raw(problem, &x, &mut residuals, Some(&mut jac), Some(&mut raw))
+        .map_err(SolverError::EvaluationFailedAtStart)?;
     lin.timers.jacobian += t.elapsed();
     summary.initial_cost = cost;
 
@@ -224,9 +224,16 @@ pub(crate) fn solve(
         let candidate = layout.plus(&x, &step.delta);
         let t = Instant::now();
         let evaluated = if model_decrease > 0.0 {
-            layout
-                .evaluate(problem, &candidate, &mut cand, None)
-                .map(|c| (c, -layout.cost_change(problem, &raw, &cand)))
+            match layout.evaluate(problem, &candidate, &mut cand, None) {
+                Ok(c) => Some((c, -layout.cost_change(problem, &raw, &cand))),
+                Err(failure) => {
+                    // Outside a block's domain: the step is rejected like a bad one, and the
+                    // summary keeps why.
+                    summary.num_failed_evaluations += 1;
+                    summary.last_evaluation_failure = Some(failure);
+                    None
+                }
+            }
         } else {
             None
         };
@@ -283,10 +290,9 @@ pub(crate) fn solve(
                 break;
             }
             let t = Instant::now();
-            match layout.evaluate(problem, &x, &mut residuals, Some(&mut jac)) {
-                Some(c) => cost = c,
-                None => return Err(SolverError::JacobianEvaluationFailed),
-            }
+            cost = layout
+                .evaluate(problem, &x, &mut residuals, Some(&mut jac))
+                .map_err(SolverError::JacobianEvaluationFailed)?;
             lin.timers.jacobian += t.elapsed();
             if ratio < 0.25 {
                 radius *= 0.5;

@@ -3,7 +3,7 @@
 use super::schur::{ReducedSolver, SchurState};
 use super::sparse::SparseState;
 use super::*;
-use crate::solver::{CostFunction, Loss, Problem};
+use crate::solver::{CostError, CostFunction, Loss, Problem};
 use rand::{RngExt, SeedableRng};
 
 /// r = Σ_b A_b x_b − t with random A_b.
@@ -26,7 +26,7 @@ impl CostFunction for RandomLinear {
         p: &[&[f64]],
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
-    ) -> bool {
+    ) -> Result<(), CostError> {
         r.iter_mut().zip(&self.t).for_each(|(r, t)| *r = -t);
         for (b, (x, a)) in p.iter().zip(&self.a).enumerate() {
             let n = self.sizes[b];
@@ -41,7 +41,7 @@ impl CostFunction for RandomLinear {
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
