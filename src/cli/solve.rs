@@ -65,6 +65,10 @@ pub struct SolveArgs {
     /// Linear-light colour difference worth one unit of photometric residual.
     #[arg(long)]
     photometric_sigma: Option<f64>,
+    /// Leave out the stereo stages (where two or more cameras see a frame, the head and jaw
+    /// from where the cameras agree on the skin's colour, docs/pipeline.md).
+    #[arg(long)]
+    no_stereo: bool,
 }
 
 pub(crate) fn parse_range(s: &str) -> Result<(i64, i64), String> {
@@ -118,6 +122,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         settings.stages.initial_trust_radius = r;
     }
     settings.stages.photometric = args.photometric;
+    settings.stages.stereo = !args.no_stereo;
     if let Some(n) = args.appearance_frames {
         if n == 0 {
             bail!("--appearance-frames must be at least 1");

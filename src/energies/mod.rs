@@ -71,6 +71,7 @@ pub mod landmark;
 pub mod observation;
 pub mod photometric;
 pub mod prior;
+pub mod stereo;
 pub mod weights;
 
 pub use landmark::{
@@ -82,6 +83,7 @@ pub use observation::{
 };
 pub use photometric::PhotometricBlock;
 pub use prior::PriorBlock;
+pub use stereo::{StereoBlock, StereoOptions};
 pub use weights::{FACEMESH_FACE_OVAL, LandmarkWeights};
 
 use std::path::PathBuf;

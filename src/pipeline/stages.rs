@@ -19,7 +19,7 @@ use super::PipelineError;
 use super::groups::LandmarkGroups;
 use crate::energies::{
     Appearance, EvalTimes, LandmarkBlock, PhotometricBlock, PlateObservation, PriorBlock, RigBlock,
-    RigBlocks, SharedNetwork,
+    RigBlocks, SharedNetwork, StereoBlock, StereoOptions,
 };
 use crate::render::MeshTopology;
 use crate::rig::{Pose, Rig, RigParams};
@@ -57,7 +57,18 @@ pub struct Stage {
     pub landmark_scale: f64,
     /// The photometric blocks compare bin x bin pixel cells (coarse to fine over stages).
     pub photometric_bin: u32,
+    /// Weight of the stereo consistency blocks, one per pair of cameras (0: none). They join
+    /// only where two or more cameras see the frame.
+    #[serde(default)]
+    pub stereo_weight: f64,
+    /// Their surface points' spacing and blur, pixels (coarse to fine over stages).
+    #[serde(default = "default_stereo_spacing")]
+    pub stereo_spacing_px: f64,
     pub max_iterations: usize,
+}
+
+fn default_stereo_spacing() -> f64 {
+    1.0
 }
 
 /// The solve's parameter blocks by name (each one [`RigBlock`]).
@@ -112,6 +123,27 @@ pub struct StageSettings {
     pub photometric_trust_radius: f64,
     /// Side of the photometric window in samples (the window is the landmark crop).
     pub photometric_resolution: u32,
+    /// Run the stereo stages where two or more cameras see a frame.
+    #[serde(default = "default_true")]
+    pub stereo: bool,
+    /// Linear-light colour difference worth one unit of stereo residual.
+    #[serde(default = "default_stereo_sigma")]
+    pub stereo_sigma: f64,
+    /// Huber scale of each surface point's colour residual, in units of sigma.
+    #[serde(default = "default_stereo_huber")]
+    pub stereo_huber: f64,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_stereo_sigma() -> f64 {
+    0.02
+}
+
+fn default_stereo_huber() -> f64 {
+    2.0
 }
 
 impl Default for StageSettings {
@@ -129,6 +161,9 @@ impl Default for StageSettings {
             photometric_huber: 2.0,
             photometric_trust_radius: 1e3,
             photometric_resolution: 320,
+            stereo: default_true(),
+            stereo_sigma: default_stereo_sigma(),
+            stereo_huber: default_stereo_huber(),
         }
     }
 }
@@ -153,6 +188,8 @@ fn stage(
         photometric_weight: 0.0,
         landmark_scale: 1.0,
         photometric_bin: 1,
+        stereo_weight: 0.0,
+        stereo_spacing_px: default_stereo_spacing(),
         max_iterations,
     }
 }
@@ -193,9 +230,33 @@ pub fn cold_schedule() -> Vec<Stage> {
         ),
     ]
     .into_iter()
+    .chain(stereo_stages())
     .chain(photometric_stages())
     .chain([expression_stage()])
     .collect()
+}
+
+/// Head and jaw from where the cameras agree on the skin's colour (docs/energies.md,
+/// "Stereo consistency"), coarse to fine (points 4, 2 and 1 pixels apart), the landmarks kept
+/// at a tenth of their weight for the directions stereo is blind to. Skipped with one camera.
+pub fn stereo_stages() -> Vec<Stage> {
+    [4.0, 2.0, 1.0]
+        .into_iter()
+        .map(|spacing| Stage {
+            stereo_weight: 1.0,
+            stereo_spacing_px: spacing,
+            landmark_scale: 0.1,
+            ..stage(
+                &format!("stereo_{spacing}"),
+                &[Rotation, Translation, JawOpen, JawRest],
+                1.0,
+                2.0,
+                0.5,
+                false,
+                6,
+            )
+        })
+        .collect()
 }
 
 /// Head and jaw from the pixels, coarse to fine (8, 4, 2 and 1 pixel cells), the landmarks
@@ -236,6 +297,7 @@ pub fn warm_schedule() -> Vec<Stage> {
         ),
     ]
     .into_iter()
+    .chain(stereo_stages())
     .chain(photometric_stages())
     .chain([expression_stage()])
     .collect()
@@ -306,9 +368,12 @@ impl FrameSolver {
         let textured = views
             .iter()
             .all(|v| matches!(v.appearance.albedo, crate::render::Albedo::Texture(_)));
-        let mut photometric_ran = false;
+        let mut pixels_placed_head = false;
         for s in schedule {
             if s.photometric_weight > 0.0 && !(textured && self.settings.photometric) {
+                continue;
+            }
+            if s.stereo_weight > 0.0 && !(views.len() >= 2 && self.settings.stereo) {
                 continue;
             }
             on_stage(&s.name);
@@ -318,7 +383,7 @@ impl FrameSolver {
             // After the pixels have placed the head, the landmarks (biased by pixels where the
             // render and the plate differ) only move the jaw and the expression.
             let held;
-            let s = if s.pose_prior && photometric_ran {
+            let s = if s.pose_prior && pixels_placed_head {
                 held = Stage {
                     free: s
                         .free
@@ -333,11 +398,12 @@ impl FrameSolver {
                 s
             };
             let record = self.solve_stage(views, &mut params, s, rigid.as_ref())?;
-            photometric_ran |= s.photometric_weight > 0.0;
+            let pixel_stage = s.photometric_weight > 0.0 || s.stereo_weight > 0.0;
+            pixels_placed_head |= pixel_stage;
             tracing::debug!(stage = %s.name, cost = record.final_cost, "stage done");
-            // The expression stage's prior ties the head to the last rigid or photometric
-            // result: the pixels place the head better than the landmarks do.
-            if s.photometric_weight > 0.0
+            // The expression stage's prior ties the head to the last rigid, stereo or
+            // photometric result: the pixels place the head better than the landmarks do.
+            if pixel_stage
                 || !s
                     .free
                     .iter()
@@ -469,6 +535,34 @@ impl FrameSolver {
                     .map_err(invalid)?;
             }
         }
+        if stage.stereo_weight > 0.0 {
+            let s = &self.settings;
+            let options = StereoOptions {
+                spacing_px: stage.stereo_spacing_px,
+                sigma: s.stereo_sigma,
+                ..Default::default()
+            };
+            for (i, a) in views.iter().enumerate() {
+                for b in &views[i + 1..] {
+                    let block = StereoBlock::new(
+                        self.rig.clone(),
+                        &self.topology,
+                        &a.appearance,
+                        [a.pinhole, b.pinhole],
+                        [&a.plate, &b.plate],
+                        blocks.clone(),
+                        params.clone(),
+                        &options,
+                        (format!("{}+{}", a.camera, b.camera), a.observation.frame),
+                    )?
+                    .with_point_loss(Loss::Huber(s.stereo_huber))
+                    .with_weight(stage.stereo_weight);
+                    problem
+                        .add_residual_block(block, Loss::Trivial, &ids)
+                        .map_err(invalid)?;
+                }
+            }
+        }
         if stage.pose_prior
             && let Some(rigid) = rigid
         {
@@ -505,7 +599,9 @@ impl FrameSolver {
                     .max(1),
                 function_tolerance: self.settings.function_tolerance,
                 // In Jacobi-scaled units; the default wastes the first steps shrinking it.
-                initial_trust_region_radius: if stage.photometric_weight > 0.0 {
+                initial_trust_region_radius: if stage.photometric_weight > 0.0
+                    || stage.stereo_weight > 0.0
+                {
                     self.settings.photometric_trust_radius
                 } else {
                     self.settings.initial_trust_radius
