@@ -167,13 +167,16 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
         [
             "rigid",
             "jaw_open",
+            "stereo_4",
+            "stereo_2",
+            "stereo_1",
             "photometric_8",
             "photometric_4",
             "photometric_2",
             "photometric_1",
             "expression"
         ],
-        "frame 4 is warm, with a fitted appearance"
+        "frame 4 is warm, seen by two cameras, with a fitted appearance"
     );
     let weights = std::fs::read_to_string(run.join("weights.csv")).unwrap();
     assert!(weights.starts_with("frame,jaw_rx") && weights.contains("smile_L"));

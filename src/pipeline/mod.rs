@@ -588,9 +588,14 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
         sets.push((frame, views, params));
     }
     let frame = frames[0];
-    // The landmark rigid stages first; once a texture exists, only the photometric ones (the
-    // landmark stages would pull the head back to where the landmarks' bias puts it).
-    let rigid: Vec<_> = stages::cold_schedule().into_iter().take(3).collect();
+    // The landmark rigid stages and the stereo stages (which need no texture) first; once a
+    // texture exists, only the photometric ones (the landmark stages would pull the head back
+    // to where the landmarks' bias puts it).
+    let rigid: Vec<_> = stages::cold_schedule()
+        .into_iter()
+        .take(3)
+        .chain(stages::stereo_stages())
+        .collect();
     let photometric = stages::photometric_stages();
     let mut fitted = None;
     // Pose with the current appearance, then the appearance at those poses, for a few rounds,

@@ -248,7 +248,7 @@ pub fn stereo_stages() -> Vec<Stage> {
             landmark_scale: 0.1,
             ..stage(
                 &format!("stereo_{spacing}"),
-                &[Rotation, Translation, JawOpen, JawRest],
+                &[Rotation, Translation, JawOpen],
                 1.0,
                 2.0,
                 0.5,
