@@ -16,6 +16,7 @@ pub use facesolve_cameras as cameras;
 pub mod bench;
 pub mod calibcheck;
 pub mod energies;
+pub mod farm;
 pub mod logging;
 pub mod mesh;
 pub mod networks;

@@ -44,6 +44,9 @@ pub enum Command {
     Report(report::ReportArgs),
     /// Solve a shoot: head pose, jaw and blendshape curves of every frame.
     Solve(solve::SolveArgs),
+    /// Run a shoot's solve on a render farm or cluster (Slurm, OpenCue) in chunks.
+    #[command(subcommand)]
+    Farm(farm::FarmCommand),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -59,12 +62,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Report(a) => report::run(a),
         Command::Solve(a) => solve::run(a),
+        Command::Farm(c) => farm::run(c),
     }
 }
 
 mod bench;
 mod calib;
 mod demo;
+mod farm;
 mod flow;
 mod landmarks;
 mod models;

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use facesolve::pipeline::{SolveRequest, SolveSettings, solve};
+use facesolve::pipeline::{DEFAULT_KEYFRAME_INTERVAL, SolveRequest, SolveSettings, solve};
 
 #[derive(Args)]
 pub struct SolveArgs {
@@ -14,9 +14,6 @@ pub struct SolveArgs {
     /// baseline_pnp.json, run.json. A rerun into it keeps every finished frame.
     #[arg(long)]
     out: PathBuf,
-    /// Cameras to solve with, comma-separated [default: all of the manifest's].
-    #[arg(long, value_delimiter = ',')]
-    cameras: Option<Vec<String>>,
     /// Inclusive frame range `A-B` (or one frame) [default: the manifest's]. Processes given
     /// disjoint ranges of one run do not collide; the last one assembles solved.json.
     #[arg(long, value_parser = parse_range)]
@@ -25,46 +22,159 @@ pub struct SolveArgs {
     #[arg(long, value_parser = parse_range, value_delimiter = ',')]
     overlays: Vec<(i64, i64)>,
     /// Only assemble solved.json and the other tracks from the run's finished frames.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "prepare")]
     merge: bool,
-    /// Frame chunks solved in parallel (each chunk's first frame starts cold).
+    /// Only record the run's settings and fit the appearance, no frames (a farm job's first
+    /// task, so its chunks do not each fit it).
+    #[arg(long)]
+    prepare: bool,
+    /// Keyframe segments solved in parallel.
     #[arg(long, default_value_t = 1)]
     jobs: usize,
+    #[command(flatten)]
+    options: SolveOptions,
+}
+
+/// The options that make a run what it is (recorded in RUN/settings.json): every process of
+/// one run, farm tasks included, must be given the same.
+#[derive(Args, Clone, Debug, Default, PartialEq)]
+pub struct SolveOptions {
+    /// Cameras to solve with, comma-separated [default: all of the manifest's].
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Option<Vec<String>>,
     /// Start every frame cold from its own PnP (no warm start from the previous frame).
     #[arg(long)]
-    cold: bool,
+    pub cold: bool,
+    /// Frames between cold-start keyframes (0: only the shoot's first frame); every other
+    /// frame warm-starts from its predecessor, whatever chunk it runs in [default: 12].
+    #[arg(long)]
+    pub keyframe_interval: Option<usize>,
     /// Render with the rig's procedural albedo instead of fitting a texture and lighting.
     #[arg(long)]
-    no_appearance: bool,
+    pub no_appearance: bool,
     /// Average the landmarks over an N x N grid of sub-pixel crop shifts.
-    #[arg(long, default_value_t = 1)]
-    crop_jitter: usize,
+    #[arg(long)]
+    pub crop_jitter: Option<usize>,
     /// Huber scale of each landmark's residual, plate pixels.
     #[arg(long)]
-    huber_px: Option<f64>,
+    pub huber_px: Option<f64>,
     /// L2 regularisation weight of the blendshape weights.
     #[arg(long)]
-    weight_lambda: Option<f64>,
+    pub weight_lambda: Option<f64>,
     /// Fit the appearance at this track's head pose of the appearance frame (a matchmove.json
     /// or .chan, e.g. the artist's matchmove) instead of the rigid solve's.
     #[arg(long)]
-    appearance_track: Option<PathBuf>,
+    pub appearance_track: Option<PathBuf>,
     /// Scale every stage's iteration cap (docs/pipeline.md's table).
     #[arg(long)]
-    iteration_scale: Option<f64>,
+    pub iteration_scale: Option<f64>,
     /// The Dogleg's initial trust-region radius (Jacobi-scaled units).
     #[arg(long)]
-    trust_radius: Option<f64>,
+    pub trust_radius: Option<f64>,
     /// Add the photometric stages (head and jaw from the pixels once the appearance is fitted,
     /// docs/pipeline.md); without, landmarks only, as in the paper.
     #[arg(long)]
-    photometric: bool,
+    pub photometric: bool,
     /// Near-neutral frames the appearance is fitted on together.
     #[arg(long)]
-    appearance_frames: Option<usize>,
+    pub appearance_frames: Option<usize>,
     /// Linear-light colour difference worth one unit of photometric residual.
     #[arg(long)]
-    photometric_sigma: Option<f64>,
+    pub photometric_sigma: Option<f64>,
+}
+
+impl SolveOptions {
+    /// The solve settings these options ask for; bad values are errors naming the option.
+    pub fn settings(&self) -> anyhow::Result<SolveSettings> {
+        let mut settings = SolveSettings {
+            fit_appearance: !self.no_appearance,
+            crop_jitter: self.crop_jitter.unwrap_or(1),
+            cold_every_frame: self.cold,
+            keyframe_interval: self.keyframe_interval.unwrap_or(DEFAULT_KEYFRAME_INTERVAL),
+            appearance_track: self.appearance_track.clone(),
+            ..Default::default()
+        };
+        let positive = |name: &str, v: f64| -> anyhow::Result<f64> {
+            if !(v > 0.0 && v.is_finite()) {
+                bail!("--{name} must be positive, not {v}");
+            }
+            Ok(v)
+        };
+        if let Some(h) = self.huber_px {
+            settings.stages.huber_px = positive("huber-px", h)?;
+        }
+        if let Some(l) = self.weight_lambda {
+            settings.stages.weight_lambda = positive("weight-lambda", l)?;
+        }
+        if let Some(k) = self.iteration_scale {
+            settings.stages.iteration_scale = positive("iteration-scale", k)?;
+        }
+        if let Some(r) = self.trust_radius {
+            settings.stages.initial_trust_radius = positive("trust-radius", r)?;
+        }
+        settings.stages.photometric = self.photometric;
+        if let Some(n) = self.appearance_frames {
+            if n == 0 {
+                bail!("--appearance-frames must be at least 1");
+            }
+            settings.appearance.frames = n;
+        }
+        if let Some(s) = self.photometric_sigma {
+            settings.stages.photometric_sigma = positive("photometric-sigma", s)?;
+        }
+        if settings.crop_jitter == 0 {
+            bail!("--crop-jitter must be at least 1");
+        }
+        Ok(settings)
+    }
+
+    /// The command-line arguments that give these options back (for a farm task's command).
+    /// Paths are made absolute: a farm task does not run in this directory.
+    pub fn to_args(&self) -> anyhow::Result<Vec<String>> {
+        let mut a: Vec<String> = Vec::new();
+        let mut flag = |name: &str, on: bool| {
+            if on {
+                a.push(format!("--{name}"));
+            }
+        };
+        flag("cold", self.cold);
+        flag("no-appearance", self.no_appearance);
+        flag("photometric", self.photometric);
+        if let Some(c) = &self.cameras {
+            a.extend(["--cameras".into(), c.join(",")]);
+        }
+        let mut value = |name: &str, v: Option<String>| {
+            if let Some(v) = v {
+                a.extend([format!("--{name}"), v]);
+            }
+        };
+        value(
+            "keyframe-interval",
+            self.keyframe_interval.map(|v| v.to_string()),
+        );
+        value("crop-jitter", self.crop_jitter.map(|v| v.to_string()));
+        value("huber-px", self.huber_px.map(|v| v.to_string()));
+        value("weight-lambda", self.weight_lambda.map(|v| v.to_string()));
+        value(
+            "iteration-scale",
+            self.iteration_scale.map(|v| v.to_string()),
+        );
+        value("trust-radius", self.trust_radius.map(|v| v.to_string()));
+        value(
+            "appearance-frames",
+            self.appearance_frames.map(|v| v.to_string()),
+        );
+        value(
+            "photometric-sigma",
+            self.photometric_sigma.map(|v| v.to_string()),
+        );
+        if let Some(p) = &self.appearance_track {
+            let p = std::path::absolute(p)
+                .with_context(|| format!("--appearance-track {}", p.display()))?;
+            a.extend(["--appearance-track".into(), p.display().to_string()]);
+        }
+        Ok(a)
+    }
 }
 
 pub(crate) fn parse_range(s: &str) -> Result<(i64, i64), String> {
@@ -86,66 +196,36 @@ pub(crate) fn parse_range(s: &str) -> Result<(i64, i64), String> {
 }
 
 pub fn run(args: SolveArgs) -> anyhow::Result<()> {
-    let mut settings = SolveSettings {
-        fit_appearance: !args.no_appearance,
-        crop_jitter: args.crop_jitter,
-        cold_every_frame: args.cold,
-        appearance_track: args.appearance_track.clone(),
-        ..Default::default()
-    };
-    if let Some(h) = args.huber_px {
-        if !(h > 0.0 && h.is_finite()) {
-            bail!("--huber-px must be positive, not {h}");
-        }
-        settings.stages.huber_px = h;
-    }
-    if let Some(l) = args.weight_lambda {
-        if !(l > 0.0 && l.is_finite()) {
-            bail!("--weight-lambda must be positive, not {l}");
-        }
-        settings.stages.weight_lambda = l;
-    }
-    if let Some(k) = args.iteration_scale {
-        if !(k > 0.0 && k.is_finite()) {
-            bail!("--iteration-scale must be positive, not {k}");
-        }
-        settings.stages.iteration_scale = k;
-    }
-    if let Some(r) = args.trust_radius {
-        if !(r > 0.0 && r.is_finite()) {
-            bail!("--trust-radius must be positive, not {r}");
-        }
-        settings.stages.initial_trust_radius = r;
-    }
-    settings.stages.photometric = args.photometric;
-    if let Some(n) = args.appearance_frames {
-        if n == 0 {
-            bail!("--appearance-frames must be at least 1");
-        }
-        settings.appearance.frames = n;
-    }
-    if let Some(s) = args.photometric_sigma {
-        if !(s > 0.0 && s.is_finite()) {
-            bail!("--photometric-sigma must be positive, not {s}");
-        }
-        settings.stages.photometric_sigma = s;
-    }
-    if args.crop_jitter == 0 {
-        bail!("--crop-jitter must be at least 1");
-    }
+    let settings = args.options.settings()?;
     let overlays = args.overlays.iter().flat_map(|&(a, b)| a..=b).collect();
     let request = SolveRequest {
         shoot: args.shoot.clone(),
         out: args.out.clone(),
-        cameras: args.cameras,
+        cameras: args.options.cameras.clone(),
         frames: args.frames,
         overlays,
         merge_only: args.merge,
+        prepare_only: args.prepare,
         jobs: args.jobs,
         settings,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
     let outcome = solve(&request).with_context(|| format!("solving {}", args.shoot.display()))?;
+    if args.prepare {
+        println!(
+            "{}: prepared (settings recorded{}), {} frames finished, {} not yet solved, {:.1} s",
+            args.out.display(),
+            if request.settings.fit_appearance {
+                ", appearance fitted"
+            } else {
+                ""
+            },
+            outcome.kept,
+            outcome.missing,
+            outcome.seconds
+        );
+        return Ok(());
+    }
     println!(
         "{}: {} frames solved, {} failed, {} kept from an earlier run, {} not yet solved, {:.1} s",
         args.out.display(),
@@ -159,4 +239,65 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         println!("wrote {}", args.out.join("solved.json").display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        options: SolveOptions,
+    }
+
+    fn parse(args: &[&str]) -> SolveOptions {
+        Wrap::try_parse_from(std::iter::once("x").chain(args.iter().copied()))
+            .unwrap()
+            .options
+    }
+
+    #[test]
+    fn options_survive_the_round_trip_through_a_task_command() {
+        let cases: Vec<Vec<&str>> = vec![
+            vec![],
+            vec!["--cameras", "cam0,cam1", "--no-appearance", "--cold"],
+            vec![
+                "--keyframe-interval",
+                "6",
+                "--crop-jitter",
+                "3",
+                "--huber-px",
+                "2.5",
+                "--weight-lambda",
+                "10",
+                "--iteration-scale",
+                "0.5",
+                "--trust-radius",
+                "2",
+                "--photometric",
+                "--appearance-frames",
+                "2",
+                "--photometric-sigma",
+                "0.03",
+                "--appearance-track",
+                "/abs/track.chan",
+            ],
+        ];
+        for case in cases {
+            let o = parse(&case);
+            let args = o.to_args().unwrap();
+            let back = parse(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            assert_eq!(back, o, "{case:?} -> {args:?}");
+            assert_eq!(back.settings().unwrap(), o.settings().unwrap());
+        }
+        // A relative path is made absolute for the farm node.
+        let o = parse(&["--appearance-track", "track.chan"]);
+        let args = o.to_args().unwrap();
+        assert!(Path::new(&args[1]).is_absolute(), "{args:?}");
+        assert!(parse(&["--huber-px", "-1"]).settings().is_err());
+    }
+
+    use std::path::Path;
 }

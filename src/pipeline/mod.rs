@@ -69,6 +69,19 @@ pub enum PipelineError {
     Invalid(String),
 }
 
+/// Frames between cold-start keyframes by default (half a second at 24 fps).
+pub const DEFAULT_KEYFRAME_INTERVAL: usize = 12;
+
+/// The first frame of `frame`'s keyframe segment: the cold-started frame its warm starts chain
+/// back to (`interval` 0: the shoot's first frame).
+pub fn segment_start(frame: i64, first_frame: i64, interval: usize) -> i64 {
+    if interval == 0 || frame <= first_frame {
+        return first_frame.min(frame);
+    }
+    let k = interval as i64;
+    first_frame + (frame - first_frame) / k * k
+}
+
 /// The solve's settings (recorded in `RUN/settings.json`; a rerun must use the same).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SolveSettings {
@@ -83,6 +96,12 @@ pub struct SolveSettings {
     pub min_presence: f64,
     /// Every frame from the full schedule and its own PnP start (no warm start).
     pub cold_every_frame: bool,
+    /// Keyframes: the shoot's first frame and every `keyframe_interval`-th frame after it start
+    /// cold whatever the chunking, every other frame warm from its predecessor (0: only the
+    /// shoot's first frame). A chunk that begins between two keyframes first re-solves the
+    /// frames since the last keyframe (or the last finished one) as warm-up, so a frame's
+    /// result does not depend on the chunk it ran in (docs/farm.md, "Chunk invariance").
+    pub keyframe_interval: usize,
     /// A track (`matchmove.json` or `.chan`, e.g. an artist's matchmove of a reference frame)
     /// whose head pose at the appearance frame the appearance is fitted at, instead of the
     /// rigid solve's.
@@ -98,6 +117,7 @@ impl Default for SolveSettings {
             crop_jitter: 1,
             min_presence: 0.5,
             cold_every_frame: false,
+            keyframe_interval: DEFAULT_KEYFRAME_INTERVAL,
             appearance_track: None,
         }
     }
@@ -116,7 +136,9 @@ pub struct SolveRequest {
     pub overlays: Vec<i64>,
     /// Only assemble the run's tracks from its finished frames.
     pub merge_only: bool,
-    /// Frame chunks solved in parallel (each chunk's first frame starts cold).
+    /// Only record the settings and fit the appearance (a farm job's first task), no frames.
+    pub prepare_only: bool,
+    /// Keyframe segments solved in parallel.
     pub jobs: usize,
     pub settings: SolveSettings,
     pub progress: bool,
@@ -217,9 +239,22 @@ fn sha256_of(path: &Path) -> String {
     crate::networks::store::sha256_file(path).unwrap_or_else(|e| format!("unreadable: {e}"))
 }
 
-/// Solves a shoot into `request.out` (docs/pipeline.md).
-pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
-    let started = Instant::now();
+/// A run directory opened for a request: its shoot, cameras and frame ranges, its settings
+/// recorded (or checked against the recorded ones).
+pub struct OpenRun {
+    pub shoot: Shoot,
+    pub cameras: Vec<String>,
+    /// The shoot's frame range.
+    pub shoot_frames: (i64, i64),
+    /// The request's frame range.
+    pub frames: (i64, i64),
+    pub run: RunDir,
+}
+
+/// Reads the shoot, checks the cameras and the frame range, creates the run directory and
+/// records its settings, or refuses when it holds another run's (what every `solve` does
+/// first; `farm submit` does it before any task runs).
+pub fn open_run(request: &SolveRequest) -> Result<OpenRun, PipelineError> {
     let shoot = Shoot::read(&request.shoot).map_err(|e| PipelineError::Invalid(e.to_string()))?;
     let manifest_path = request.shoot.clone();
     let all: Vec<String> = shoot
@@ -268,6 +303,25 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
         "settings": request.settings,
     });
     run.check_settings(&settings_record)?;
+    Ok(OpenRun {
+        shoot,
+        cameras: names,
+        shoot_frames: (first, last),
+        frames: (a, b),
+        run,
+    })
+}
+
+/// Solves a shoot into `request.out` (docs/pipeline.md).
+pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
+    let started = Instant::now();
+    let OpenRun {
+        shoot,
+        cameras: names,
+        shoot_frames: (first, last),
+        frames: (a, b),
+        run,
+    } = open_run(request)?;
     if request.merge_only {
         let (records, missing) = collect_records(&run, first, last)?;
         assemble(
@@ -288,17 +342,33 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
     }
     let ctx = load_context(shoot, &names, &run, &request.settings)?;
     let appearances = appearance_for_run(&ctx, &run)?;
+    if request.prepare_only {
+        let (records, missing) = collect_records(&run, first, last)?;
+        return Ok(SolveOutcome {
+            solved: 0,
+            failed: 0,
+            kept: records.len(),
+            missing,
+            seconds: started.elapsed().as_secs_f64(),
+        });
+    }
+    let groups = parallel_groups(
+        a,
+        b,
+        first,
+        request.settings.keyframe_interval,
+        request.jobs,
+    );
     let frames: Vec<i64> = (a..=b).collect();
-    let jobs = request.jobs.max(1).min(frames.len());
-    let chunk = frames.len().div_ceil(jobs);
     let bar = request
         .progress
         .then(|| crate::progress::bar(frames.len() as u64, "solve"));
     let counts = std::sync::Mutex::new((0usize, 0usize, 0usize));
     let results: Vec<Result<(), PipelineError>> = std::thread::scope(|s| {
-        let handles: Vec<_> = frames
-            .chunks(chunk)
-            .map(|range| {
+        let handles: Vec<_> = groups
+            .iter()
+            .map(|&(lo, hi)| {
+                let range = &frames[(lo - a) as usize..=(hi - a) as usize];
                 let ctx = &ctx;
                 let run = &run;
                 let bar = bar.as_ref();
@@ -348,6 +418,25 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
         missing,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Splits `a..=b` into at most `jobs` contiguous groups of whole keyframe segments (so no
+/// thread re-solves another's frames as warm-up).
+fn parallel_groups(a: i64, b: i64, first: i64, interval: usize, jobs: usize) -> Vec<(i64, i64)> {
+    let mut segments: Vec<(i64, i64)> = Vec::new();
+    for f in a..=b {
+        match segments.last_mut() {
+            Some(s) if segment_start(f, first, interval) == segment_start(s.0, first, interval) => {
+                s.1 = f
+            }
+            _ => segments.push((f, f)),
+        }
+    }
+    let per = segments.len().div_ceil(jobs.max(1)).max(1);
+    segments
+        .chunks(per)
+        .map(|g| (g[0].0, g[g.len() - 1].1))
+        .collect()
 }
 
 fn load_context(
@@ -647,7 +736,13 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
         }
         fitted = Some(f);
     }
-    let fitted = fitted.expect("at least one round ran");
+    let mut fitted = fitted.expect("at least one round ran");
+    // The run's frames see the texture as stored (f32 texels), in this process as in every
+    // later one (chunks, resumes): a texel's rounding moves a solve by up to a degree
+    // (docs/farm.md, "Chunk invariance").
+    let stored = appearance::texture_bytes(&fitted.texture);
+    fitted.texture = appearance::texture_from_bytes(fitted.texture.width, &stored)
+        .expect("a texture reads back from its own bytes");
     let rec = AppearanceRecord {
         frame,
         frames: frames.clone(),
@@ -667,7 +762,7 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
         .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|e| PipelineError::Invalid(e.to_string()))?;
     write_atomic(&run.root.join("appearance_texture.png"), &png)?;
-    write_atomic(&raw, &appearance::texture_bytes(&fitted.texture))?;
+    write_atomic(&raw, &stored)?;
     write_atomic(
         &json,
         (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
@@ -683,7 +778,55 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
         .collect())
 }
 
-#[allow(clippy::too_many_arguments)]
+impl Context {
+    /// The cold-started frame `frame`'s warm starts chain back to.
+    fn segment_start(&self, frame: i64) -> i64 {
+        if self.settings.cold_every_frame {
+            return frame;
+        }
+        segment_start(
+            frame,
+            self.shoot.manifest.shoot.first_frame,
+            self.settings.keyframe_interval,
+        )
+    }
+}
+
+/// The start `frame` gets in a run that solved its keyframe segment from the beginning: `None`
+/// (cold) at a keyframe, else the result of `frame - 1`, from its record or, where the frames
+/// before it are not finished (another chunk's), re-solved since the latest finished frame or
+/// the keyframe. Re-solved frames are not written: they belong to another chunk.
+fn warm_up(
+    ctx: &Context,
+    run: &RunDir,
+    frame: i64,
+    appearances: &[Arc<Appearance>],
+) -> Result<Option<RigParams>, PipelineError> {
+    let k = ctx.segment_start(frame);
+    let mut previous = None;
+    let mut from = k;
+    for f in (k..frame).rev() {
+        if let Some(rec) = run.read_frame(f)? {
+            previous = rec.params.as_ref().map(ParamsRecord::params);
+            from = f + 1;
+            break;
+        }
+    }
+    if from < frame {
+        tracing::info!(
+            frame,
+            warm_up = ?(from, frame - 1),
+            "the chunk starts between keyframes: re-solving the frames before it as warm-up"
+        );
+    }
+    for f in from..frame {
+        let _span = tracing::info_span!("warm_up", frame = f).entered();
+        let rec = solve_frame(ctx, run, f, previous.as_ref(), appearances, &[], None)?;
+        previous = rec.params.as_ref().map(ParamsRecord::params);
+    }
+    Ok(previous)
+}
+
 fn solve_chunk(
     ctx: &Context,
     run: &RunDir,
@@ -694,93 +837,34 @@ fn solve_chunk(
     counts: &std::sync::Mutex<(usize, usize, usize)>,
 ) -> Result<(), PipelineError> {
     let mut previous: Option<RigParams> = None;
+    let mut warmed = false;
     for &frame in frames {
         if let Some(rec) = run.read_frame(frame)? {
             previous = rec.params.as_ref().map(ParamsRecord::params);
+            warmed = true;
             counts.lock().expect("counts").2 += 1;
             if let Some(bar) = bar {
                 bar.inc(1);
             }
             continue;
         }
-        let _span = tracing::info_span!("frame", frame).entered();
-        let (views, camera_failures) = frame_views(ctx, frame, appearances)?;
-        let mut rec = FrameRecord {
-            frame,
-            failure: None,
-            cameras: views.iter().map(|v| v.camera.clone()).collect(),
-            camera_failures,
-            start: None,
-            params: None,
-            pnp: None,
-            pnp_median_px: None,
-            stages: Vec::new(),
-        };
-        if views.is_empty() {
-            rec.failure = Some(
-                rec.camera_failures
-                    .iter()
-                    .map(|(c, m)| format!("{c}: {m}"))
-                    .collect::<Vec<_>>()
-                    .join("; "),
-            );
+        if ctx.segment_start(frame) == frame {
             previous = None;
-        } else {
-            let names = ctx.rig_names();
-            let pnp = ctx.pnp(&views);
-            if let Some(fit) = &pnp {
-                let mut p = ctx.solver.rig.neutral_params();
-                p.pose = fit.pose;
-                rec.pnp = Some(ParamsRecord::new(&p, names));
-                rec.pnp_median_px = Some(fit.median_px);
-            }
-            let (start, schedule, kind) = match (&previous, ctx.settings.cold_every_frame) {
-                (Some(p), false) => {
-                    // The previous frame's expression, and its head pose or the PnP pose,
-                    // whichever fits this frame's landmarks better (a fast turn moves the head
-                    // farther between frames than the rigid stage can follow).
-                    let mut start = p.clone();
-                    if let Some(fit) = &pnp {
-                        let mut alt = p.clone();
-                        alt.pose = fit.pose;
-                        let rigid = &stages::warm_schedule()[0];
-                        if ctx.solver.cost(&views, &alt, rigid)?
-                            < ctx.solver.cost(&views, &start, rigid)?
-                        {
-                            start = alt;
-                        }
-                    }
-                    (start, stages::warm_schedule(), "warm")
-                }
-                _ => {
-                    let mut p = ctx.default_start();
-                    if let Some(fit) = &pnp {
-                        p.pose = fit.pose;
-                    }
-                    (p, stages::cold_schedule(), "cold")
-                }
-            };
-            let (params, records): (RigParams, Vec<StageRecord>) =
-                ctx.solver.solve(&views, &start, &schedule, |stage| {
-                    if let Some(bar) = bar {
-                        bar.set_message(format!("{frame} {stage}"));
-                    }
-                })?;
-            rec.start = Some(kind.into());
-            rec.params = Some(ParamsRecord::new(&params, names));
-            rec.stages = records;
-            if overlays.contains(&frame) {
-                for v in &views {
-                    let path = run
-                        .root
-                        .join("overlays")
-                        .join(&v.camera)
-                        .join(format!("{frame:04}.png"));
-                    overlay::write_overlay(&ctx.solver, v, &params, &path)?;
-                }
-            }
-            previous = Some(params);
+        } else if !warmed {
+            previous = warm_up(ctx, run, frame, appearances)?;
         }
+        warmed = true;
+        let _span = tracing::info_span!("frame", frame).entered();
+        let rec = solve_frame(
+            ctx,
+            run,
+            frame,
+            previous.as_ref(),
+            appearances,
+            overlays,
+            bar,
+        )?;
+        previous = rec.params.as_ref().map(ParamsRecord::params);
         run.write_frame(&rec)?;
         {
             let mut c = counts.lock().expect("counts");
@@ -795,6 +879,93 @@ fn solve_chunk(
         }
     }
     Ok(())
+}
+
+/// Solves one frame from `previous` (warm) or cold when there is none; draws its overlays if
+/// asked. Does not write its record.
+fn solve_frame(
+    ctx: &Context,
+    run: &RunDir,
+    frame: i64,
+    previous: Option<&RigParams>,
+    appearances: &[Arc<Appearance>],
+    overlays: &[i64],
+    bar: Option<&indicatif::ProgressBar>,
+) -> Result<FrameRecord, PipelineError> {
+    let (views, camera_failures) = frame_views(ctx, frame, appearances)?;
+    let mut rec = FrameRecord {
+        frame,
+        failure: None,
+        cameras: views.iter().map(|v| v.camera.clone()).collect(),
+        camera_failures,
+        start: None,
+        params: None,
+        pnp: None,
+        pnp_median_px: None,
+        stages: Vec::new(),
+    };
+    if views.is_empty() {
+        rec.failure = Some(
+            rec.camera_failures
+                .iter()
+                .map(|(c, m)| format!("{c}: {m}"))
+                .collect::<Vec<_>>()
+                .join("; "),
+        );
+        return Ok(rec);
+    }
+    let names = ctx.rig_names();
+    let pnp = ctx.pnp(&views);
+    if let Some(fit) = &pnp {
+        let mut p = ctx.solver.rig.neutral_params();
+        p.pose = fit.pose;
+        rec.pnp = Some(ParamsRecord::new(&p, names));
+        rec.pnp_median_px = Some(fit.median_px);
+    }
+    let (start, schedule, kind) = match previous {
+        Some(p) if !ctx.settings.cold_every_frame => {
+            // The previous frame's expression, and its head pose or the PnP pose, whichever
+            // fits this frame's landmarks better (a fast turn moves the head farther between
+            // frames than the rigid stage can follow).
+            let mut start = p.clone();
+            if let Some(fit) = &pnp {
+                let mut alt = p.clone();
+                alt.pose = fit.pose;
+                let rigid = &stages::warm_schedule()[0];
+                if ctx.solver.cost(&views, &alt, rigid)? < ctx.solver.cost(&views, &start, rigid)? {
+                    start = alt;
+                }
+            }
+            (start, stages::warm_schedule(), "warm")
+        }
+        _ => {
+            let mut p = ctx.default_start();
+            if let Some(fit) = &pnp {
+                p.pose = fit.pose;
+            }
+            (p, stages::cold_schedule(), "cold")
+        }
+    };
+    let (params, records): (RigParams, Vec<StageRecord>) =
+        ctx.solver.solve(&views, &start, &schedule, |stage| {
+            if let Some(bar) = bar {
+                bar.set_message(format!("{frame} {stage}"));
+            }
+        })?;
+    rec.start = Some(kind.into());
+    rec.params = Some(ParamsRecord::new(&params, names));
+    rec.stages = records;
+    if overlays.contains(&frame) {
+        for v in &views {
+            let path = run
+                .root
+                .join("overlays")
+                .join(&v.camera)
+                .join(format!("{frame:04}.png"));
+            overlay::write_overlay(&ctx.solver, v, &params, &path)?;
+        }
+    }
+    Ok(rec)
 }
 
 fn collect_records(
