@@ -204,11 +204,20 @@ fn mono_args(run: &Path) -> Vec<String> {
     ]
 }
 
+/// The uninterrupted mono run the resume and chunk tests compare with, made once.
+fn whole_mono() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let whole = tmp("whole");
+        let args = mono_args(&whole);
+        ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        whole
+    })
+}
+
 #[test]
 fn kill_dash_nine_then_resume_equals_an_uninterrupted_run() {
-    let whole = tmp("whole");
-    let args = mono_args(&whole);
-    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let whole = whole_mono();
     let broken = tmp("broken");
     let args = mono_args(&broken);
     let mut child = common::command()
@@ -279,8 +288,27 @@ fn disjoint_chunks_of_one_run_then_merge() {
     let solved_records = records.iter().filter(|r| !r["params"].is_null()).count();
     assert!(solved_records >= FRAMES as usize - 1);
     assert_eq!(solved["frames"].as_array().unwrap().len(), solved_records);
+    // Frame 3 is no keyframe: its chunk re-solved (or read) frames 1-2 first and started it
+    // as the uninterrupted run did, so the chunked run equals that run exactly.
+    let whole = whole_mono();
     let f3 = json(&run.join("frames/0003.json"));
-    assert_eq!(f3["start"], "cold", "a chunk's first frame starts cold");
+    assert_eq!(
+        f3["start"],
+        json(&whole.join("frames/0003.json"))["start"],
+        "a chunk's first frame starts as in a whole run"
+    );
+    for f in 1..=FRAMES {
+        let name = format!("frames/{f:04}.json");
+        assert_eq!(
+            json(&run.join(&name))["params"],
+            json(&whole.join(&name))["params"],
+            "{name} depends on the chunking"
+        );
+    }
+    assert_eq!(
+        std::fs::read(run.join("solved.json")).unwrap(),
+        std::fs::read(whole.join("solved.json")).unwrap()
+    );
 }
 
 #[test]

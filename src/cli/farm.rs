@@ -14,7 +14,7 @@ use super::solve::SolveOptions;
 #[derive(Subcommand)]
 pub enum FarmCommand {
     /// Split a shoot into chunk tasks plus a merge task and submit them to a farm engine.
-    Submit(SubmitArgs),
+    Submit(Box<SubmitArgs>),
     /// Frames of a farm run done, failed (with the reason) and missing.
     Status(StatusArgs),
     /// Submit again only the chunks of a run's missing frames (and its merge).
@@ -84,7 +84,7 @@ pub struct ResubmitArgs {
 
 pub fn run(command: FarmCommand) -> anyhow::Result<()> {
     match command {
-        FarmCommand::Submit(a) => submit(a),
+        FarmCommand::Submit(a) => submit(*a),
         FarmCommand::Status(a) => status(a),
         FarmCommand::Resubmit(a) => resubmit(a),
     }
