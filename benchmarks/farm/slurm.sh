@@ -23,6 +23,10 @@ WORK=${WORK:-/tmp/facesolve-slurm}
 FACESOLVE=${FACESOLVE:-$repo/target/debug/facesolve}
 FRAMES=${FRAMES:-12}
 CHUNK=${CHUNK:-4}
+# Optional: a keyframe interval for both runs (default: the solve's, 12).
+KEYFRAMES=${KEYFRAMES:-}
+opts=""
+[ -z "$KEYFRAMES" ] || opts="--keyframe-interval $KEYFRAMES"
 FACESOLVE=$(cd "$(dirname "$FACESOLVE")" && pwd)/$(basename "$FACESOLVE")
 [ -x "$FACESOLVE" ] || { echo "no facesolve binary at $FACESOLVE (cargo build, or set FACESOLVE)" >&2; exit 2; }
 [ "$(id -u)" = 0 ] || { echo "run as root (installs packages, starts daemons)" >&2; exit 2; }
@@ -85,7 +89,8 @@ cleanup() {
 }
 trap cleanup EXIT
 /usr/sbin/slurmctld
-/usr/sbin/slurmd
+# Tasks inherit slurmd's niceness: the farm runs niced, like the one-process run below.
+nice -n 15 /usr/sbin/slurmd
 for _ in $(seq 60); do
     sinfo -h -o %T 2>/dev/null | grep -q idle && break
     sleep 1
@@ -100,7 +105,8 @@ secs() { echo "$2 - $1" | bc; }
 shoot="$WORK/shoot"
 nice -n 15 "$FACESOLVE" synth --frames "$FRAMES" --seed 19 --size 480x360 --shutter-samples 1 --out "$shoot" >/dev/null
 t0=$(now)
-nice -n 15 "$FACESOLVE" solve "$shoot/shoot.toml" --out "$WORK/one" > "$WORK/one.log" 2>&1
+# shellcheck disable=SC2086
+nice -n 15 "$FACESOLVE" solve "$shoot/shoot.toml" --out "$WORK/one" $opts > "$WORK/one.log" 2>&1
 t1=$(now)
 one=$(secs "$t0" "$t1")
 echo "one process: $FRAMES frames in $one s"
@@ -108,6 +114,14 @@ echo "one process: $FRAMES frames in $one s"
 # Job ids from a submission's submitted.txt ("slurm prepare=1 chunks=2 merge=3").
 job_id() { sed -n "s/.*$2=\([0-9]*\).*/\1/p" "$1"; }
 job_state() { scontrol show job "$1" 2>/dev/null | sed -n 's/.*JobState=\([A-Z_]*\).*/\1/p' | head -1; }
+# Every job of a submission: id, name, state, run time.
+job_times() {
+    for id in $(sed 's/[a-z]*=//g' "$1/submitted.txt" | tr -cs '0-9' ' '); do
+        scontrol show job -o "$id" | while read -r line; do
+            echo "  $(echo "$line" | tr ' ' '\n' | grep -E '^(JobId|JobName|JobState|RunTime)=' | paste -sd' ')"
+        done
+    done
+}
 # Waits until none of the run's jobs is pending or running.
 wait_idle() {
     while squeue -h -o %i | grep -q .; do sleep 2; done
@@ -116,13 +130,14 @@ wait_idle() {
 # 2. Submit, wait, compare.
 run="$WORK/farm"
 t0=$(now)
-"$FACESOLVE" farm submit "$shoot/shoot.toml" --out "$run" --engine slurm --chunk "$CHUNK"
+# shellcheck disable=SC2086
+"$FACESOLVE" farm submit "$shoot/shoot.toml" --out "$run" --engine slurm --chunk "$CHUNK" $opts
 sub=$(ls -d "$run"/farm/*-slurm | tail -1)
 merge=$(job_id "$sub/submitted.txt" merge)
 wait_idle
 t1=$(now)
 farm=$(secs "$t0" "$t1")
-echo "merge job $merge: $(job_state "$merge")"
+job_times "$sub"
 "$FACESOLVE" farm status "$run"
 echo "farm (slurm, chunks of $CHUNK): $FRAMES frames in $farm s"
 python3 "$here/compare.py" "$WORK/one/solved.json" "$run/solved.json"
@@ -130,7 +145,8 @@ echo "frames per hour: one process $(echo "3600 * $FRAMES / $one" | bc), farm $(
 
 # 3. Cancel the middle chunk task after its first frame, resubmit, complete.
 run="$WORK/killed"
-"$FACESOLVE" farm submit "$shoot/shoot.toml" --out "$run" --engine slurm --chunk "$CHUNK"
+# shellcheck disable=SC2086
+"$FACESOLVE" farm submit "$shoot/shoot.toml" --out "$run" --engine slurm --chunk "$CHUNK" $opts
 sub=$(ls -d "$run"/farm/*-slurm | tail -1)
 chunks=$(job_id "$sub/submitted.txt" chunks)
 merge=$(job_id "$sub/submitted.txt" merge)
@@ -144,13 +160,14 @@ done
 scancel "${chunks}_1"
 echo "cancelled ${chunks}_1 after frame $victim"
 wait_idle
-echo "chunk task ${chunks}_1: $(job_state "${chunks}_1"); merge job $merge: $(job_state "$merge")"
+job_times "$sub"
 "$FACESOLVE" farm status "$run"
 missing=$("$FACESOLVE" farm status "$run" --json | python3 -c 'import json,sys; print(len(json.load(sys.stdin)["missing"]))')
 [ "$missing" -gt 0 ] || { echo "the cancelled task lost no frame?" >&2; exit 1; }
 [ ! -f "$run/solved.json" ] || { echo "solved.json was merged although a chunk was cancelled" >&2; exit 1; }
 "$FACESOLVE" farm resubmit "$run"
 wait_idle
+job_times "$(ls -d "$run"/farm/*-slurm | tail -1)"
 "$FACESOLVE" farm status "$run"
 "$FACESOLVE" farm status "$run" --json | python3 -c '
 import json, sys

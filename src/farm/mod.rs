@@ -123,6 +123,8 @@ pub struct Chunk {
 pub struct FarmJob {
     pub name: String,
     pub run: PathBuf,
+    /// The shoot's inclusive frame range.
+    pub shoot_frames: (i64, i64),
     /// The chunk size the job was planned with (the last chunk may be shorter).
     pub chunk_size: usize,
     pub prepare: Option<Task>,
@@ -154,6 +156,7 @@ impl JobSpec {
         FarmJob {
             name: self.name.clone(),
             run: self.run.clone(),
+            shoot_frames: self.shoot_frames,
             chunk_size: self.chunk,
             prepare: (prepare && !ranges.is_empty()).then(|| Task {
                 name: "prepare".into(),

@@ -40,11 +40,11 @@ pub struct Layer {
 /// The outline's layers for `job`.
 pub fn layers(job: &FarmJob) -> Vec<Layer> {
     let mut out = Vec::new();
+    // The single-task layers run as the first frame of the job's range.
     let anchor = job
         .chunks
         .first()
-        .map(|c| c.frames.0)
-        .unwrap_or_default()
+        .map_or(job.shoot_frames.0, |c| c.frames.0)
         .to_string();
     let mut previous: Vec<String> = Vec::new();
     if let Some(p) = &job.prepare {
@@ -239,6 +239,11 @@ mod tests {
             l[1].argv
                 .ends_with(&["--frames".into(), "1011-1012".into()])
         );
+        // Only a merge: one task at the shoot's first frame.
+        let l = layers(&s.job(&[], true));
+        assert_eq!(l.len(), 1);
+        assert_eq!((l[0].name.as_str(), l[0].range.as_str()), ("merge", "1001"));
+        assert!(l[0].depends.is_empty());
     }
 
     #[test]

@@ -352,13 +352,12 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
             seconds: started.elapsed().as_secs_f64(),
         });
     }
-    let groups = parallel_groups(
-        a,
-        b,
-        first,
-        request.settings.keyframe_interval,
-        request.jobs,
-    );
+    let interval = if request.settings.cold_every_frame {
+        1
+    } else {
+        request.settings.keyframe_interval
+    };
+    let groups = parallel_groups(a, b, first, interval, request.jobs);
     let frames: Vec<i64> = (a..=b).collect();
     let bar = request
         .progress
