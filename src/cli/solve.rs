@@ -296,7 +296,7 @@ mod tests {
         let o = parse(&["--appearance-track", "track.chan"]);
         let args = o.to_args().unwrap();
         assert!(Path::new(&args[1]).is_absolute(), "{args:?}");
-        assert!(parse(&["--huber-px", "-1"]).settings().is_err());
+        assert!(parse(&["--huber-px=-1"]).settings().is_err());
     }
 
     use std::path::Path;

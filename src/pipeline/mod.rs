@@ -1077,3 +1077,44 @@ fn assemble(
         (serde_json::to_string_pretty(&doc).expect("serialises") + "\n").as_bytes(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segments_start_on_the_keyframe_grid_of_the_shoot() {
+        // Keyframes every 12 frames from 1001: 1001, 1013, 1025.
+        assert_eq!(segment_start(1001, 1001, 12), 1001);
+        assert_eq!(segment_start(1012, 1001, 12), 1001);
+        assert_eq!(segment_start(1013, 1001, 12), 1013);
+        assert_eq!(segment_start(1030, 1001, 12), 1025);
+        assert_eq!(
+            segment_start(7, 1, 1),
+            7,
+            "interval 1: every frame a keyframe"
+        );
+        assert_eq!(
+            segment_start(500, 1, 0),
+            1,
+            "interval 0: the shoot's first frame only"
+        );
+    }
+
+    #[test]
+    fn parallel_groups_are_whole_segments() {
+        // Frames 1-12, keyframes 1, 5, 9: three segments over two jobs.
+        assert_eq!(parallel_groups(1, 12, 1, 4, 2), vec![(1, 8), (9, 12)]);
+        assert_eq!(
+            parallel_groups(1, 12, 1, 4, 8),
+            vec![(1, 4), (5, 8), (9, 12)]
+        );
+        // A range starting mid-segment: its first group is the segment's tail.
+        assert_eq!(
+            parallel_groups(3, 10, 1, 4, 3),
+            vec![(3, 4), (5, 8), (9, 10)]
+        );
+        assert_eq!(parallel_groups(1, 12, 1, 0, 4), vec![(1, 12)]);
+        assert_eq!(parallel_groups(1, 12, 1, 12, 1), vec![(1, 12)]);
+    }
+}
