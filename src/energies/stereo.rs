@@ -126,11 +126,12 @@ impl StereoBlock {
             }
         }
         let o = options;
-        if !(o.spacing_px > 0.0 && o.spacing_px.is_finite())
-            || !(o.sigma > 0.0 && o.sigma.is_finite())
-            || !(o.depth_tolerance_m > 0.0)
-            || !o.min_cos.is_finite()
-        {
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        let valid = positive(o.spacing_px)
+            && positive(o.sigma)
+            && (o.depth_tolerance_m > 0.0)
+            && o.min_cos.is_finite();
+        if !valid {
             return Err(invalid(format!("invalid stereo options {o:?}")));
         }
         let sizes = check_blocks(&rig, &blocks, &base).map_err(invalid)?;
@@ -247,9 +248,10 @@ impl StereoBlock {
             }
             means[c] = means[c].map(|v| v / n.max(1) as f64);
         }
-        for ch in 0..3 {
-            let pair = 0.5 * (means[0][ch] + means[1][ch]);
-            if means[0][ch] > 1e-6 && means[1][ch] > 1e-6 {
+        let [first, second] = [means[0], means[1]];
+        for (ch, (&m0, &m1)) in first.iter().zip(second.iter()).enumerate() {
+            let pair = 0.5 * (m0 + m1);
+            if m0 > 1e-6 && m1 > 1e-6 {
                 for (c, view) in views.iter_mut().enumerate() {
                     view.gain[ch] = pair / means[c][ch];
                 }
