@@ -146,6 +146,40 @@ const CORPUS: &[(&str, usize, &str)] = &[
         16,
         "expected a string key or '}', got the end of the file",
     ),
+    (
+        "xml_wrong_root.xml",
+        2,
+        "expected <opencv_storage> as the root element, got <storage>",
+    ),
+    ("xml_truncated.xml", 16, "not well-formed FileStorage XML"),
+    ("xml_dtd.xml", 2, "not well-formed FileStorage XML"),
+    ("xml_duplicate_key.xml", 5, "duplicate key 'image_width'"),
+    ("xml_nan.xml", 16, ".nan is not a finite number"),
+    (
+        "xml_wrong_type_id.xml",
+        11,
+        "expected type_id opencv-matrix or opencv-nd-matrix, got 'opencv-sparse-matrix'",
+    ),
+    (
+        "nd_three_dimensions.yml",
+        11,
+        "sizes [2, 3, 4]: expected a vector or a 2-D matrix, got 3 dimensions",
+    ),
+    (
+        "nd_huge_sizes.yml",
+        11,
+        "sizes [1000000, 1000000]: more than 1000000 numbers",
+    ),
+    (
+        "nd_rows_and_sizes.yml",
+        11,
+        "an opencv-nd-matrix gives its shape as 'sizes', not 'rows'",
+    ),
+    (
+        "nd_missing_sizes.yml",
+        10,
+        "missing 'sizes' in the opencv-nd-matrix",
+    ),
 ];
 
 #[test]
@@ -221,6 +255,14 @@ const INTERESTING: &[&[u8]] = &[
     b"nan",
     b"None",
     b"!!opencv-matrix",
+    b"!!opencv-nd-matrix",
+    b"sizes: [ 5 ]",
+    b"<",
+    b">",
+    b"</data>",
+    b"<_>",
+    b" type_id=\"opencv-nd-matrix\"",
+    b"&amp;",
     b"rows: 99",
     b"data: [",
     b"   ",
@@ -262,9 +304,12 @@ fn mutate(rng: &mut Rng, seed: &[u8]) -> Vec<u8> {
 fn mutated_files_never_panic_and_accepted_ones_round_trip() {
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures");
     let mut seeds = Vec::new();
-    for d in [fixtures, dir()] {
+    for d in [fixtures.clone(), fixtures.join("opencv_files"), dir()] {
         for e in std::fs::read_dir(d).unwrap() {
             let p = e.unwrap().path();
+            if p.is_dir() || p.to_string_lossy().ends_with(".projected.json") {
+                continue;
+            }
             let ext = p.extension().and_then(|x| x.to_str()).unwrap_or("");
             let is_fixture_json = ext == "json" && !p.to_string_lossy().contains("_opencv");
             if !is_fixture_json {

@@ -1,5 +1,5 @@
 //! Reading and writing camera files: mrcal `.cameramodel` (a Python-literal dict) and OpenCV
-//! `cv::FileStorage` camera files (YAML or JSON). Every error names the file, the line and what
+//! `cv::FileStorage` camera files (YAML, JSON or XML). Every error names the file, the line and what
 //! was expected (`CalibError::Parse`); nothing here panics on bad input.
 
 pub mod cameramodel;
@@ -78,11 +78,12 @@ pub enum CameraFileFormat {
     MrcalCameramodel,
     OpenCvYaml,
     OpenCvJson,
+    OpenCvXml,
 }
 
 /// Reads a camera file of any supported format, deciding by content: `%YAML` (or a YAML
-/// `key:` line) is OpenCV FileStorage YAML; a `{` dict with `camera_matrix` is FileStorage
-/// JSON; any other dict is an mrcal `.cameramodel`.
+/// `key:` line) is OpenCV FileStorage YAML; `<` is FileStorage XML; a `{` dict with
+/// `camera_matrix` is FileStorage JSON; any other dict is an mrcal `.cameramodel`.
 pub fn read_camera_file(path: &Path) -> Result<CameraModel, CalibError> {
     let bytes = std::fs::read(path).map_err(|source| CalibError::Io {
         path: path.to_path_buf(),
@@ -118,6 +119,9 @@ pub fn parse_camera_str(
     if first.starts_with('%') || (!first.starts_with('{') && looks_like_yaml(first)) {
         return opencv::parse_yaml(&ctx, text).map(|c| (c, CameraFileFormat::OpenCvYaml));
     }
+    if first.starts_with('<') {
+        return opencv::parse_xml(&ctx, text).map(|c| (c, CameraFileFormat::OpenCvXml));
+    }
     let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
     if root.get("camera_matrix").is_some() {
         opencv::from_node(&ctx, &root).map(|c| (c, CameraFileFormat::OpenCvJson))
@@ -136,13 +140,16 @@ pub fn parse_cameramodel_str(text: &str, path: &Path) -> Result<CameraModel, Cal
     cameramodel::from_node(&ctx, &root)
 }
 
-/// Parses the text of an OpenCV FileStorage camera file, YAML or JSON.
+/// Parses the text of an OpenCV FileStorage camera file, YAML, JSON or XML.
 pub fn parse_opencv_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
     let text = strip_bom(text);
     let ctx = Ctx {
         path: path.to_path_buf(),
     };
-    if first_significant(text).starts_with('{') {
+    let first = first_significant(text);
+    if first.starts_with('<') {
+        opencv::parse_xml(&ctx, text)
+    } else if first.starts_with('{') {
         let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
         opencv::from_node(&ctx, &root)
     } else {

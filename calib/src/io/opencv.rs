@@ -1,6 +1,8 @@
-//! OpenCV `cv::FileStorage` camera files, YAML (`%YAML:1.0`, `!!opencv-matrix`) or JSON
-//! (`"type_id": "opencv-matrix"`), as OpenCV's calibration tools write them: `camera_matrix`,
-//! `distortion_coefficients` (4, 5, 8, 12 or 14 numbers), and the image size as
+//! OpenCV `cv::FileStorage` camera files, YAML (`%YAML:1.0`, `!!opencv-matrix`), JSON
+//! (`"type_id": "opencv-matrix"`) or XML (`<opencv_storage>`, read with roxmltree), as OpenCV's
+//! calibration tools write them: `camera_matrix`,
+//! `distortion_coefficients` (4, 5, 8, 12 or 14 numbers, as a 2-D matrix or, as OpenCV 5
+//! writes a 1-D array, an `opencv-nd-matrix` with `sizes`), and the image size as
 //! `image_width`/`image_height` or `image_size: [w, h]`. They load into the same `CameraModel`
 //! as mrcal files, with the OPENCVn lens model of the same coefficient count (mrcal's OPENCV
 //! models are defined to match OpenCV's) and identity extrinsics.
@@ -171,7 +173,13 @@ fn describe(v: &Value) -> String {
     }
 }
 
-/// An `opencv-matrix` (or a plain list of numbers, taken as one row): rows, cols, data.
+/// The largest matrix a camera file may declare (rows x cols, or the product of an nd-matrix's
+/// sizes): far above any camera matrix or distortion vector, far below an allocation that hurts.
+const MAX_MATRIX_ITEMS: usize = 1_000_000;
+
+/// An `opencv-matrix`, an `opencv-nd-matrix` of at most two non-unit dimensions (OpenCV 5 writes
+/// a 1-D array as one, `sizes: [ n ]`), or a plain list of numbers (taken as one row): rows,
+/// cols, data. A 1-D nd-matrix of n numbers is n x 1, as OpenCV 4 writes the same array.
 fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), CalibError> {
     let data_what = format!("'{key}' data");
     match &n.value {
@@ -180,38 +188,106 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
             Ok((1, d.len(), d))
         }
         Value::Dict(_) => {
-            if let Some(t) = n.get("type_id")
-                && t.value != Value::Str("opencv-matrix".into())
-            {
-                return Err(ctx.at(
-                    t.line,
-                    format!(
-                        "'{key}': expected type_id opencv-matrix, got {}",
-                        describe(&t.value)
-                    ),
-                ));
-            }
-            let dim = |name: &str| -> Result<usize, CalibError> {
-                let d = n.get(name).ok_or_else(|| {
-                    ctx.at(
-                        n.line,
-                        format!("'{key}': missing '{name}' in the opencv-matrix"),
-                    )
-                })?;
+            let nd = match n.get("type_id").map(|t| (t, &t.value)) {
+                None => false,
+                Some((_, Value::Str(s))) if s == "opencv-matrix" => false,
+                Some((_, Value::Str(s))) if s == "opencv-nd-matrix" => true,
+                Some((t, other)) => {
+                    return Err(ctx.at(
+                        t.line,
+                        format!(
+                            "'{key}': expected type_id opencv-matrix or opencv-nd-matrix, got {}",
+                            describe(other)
+                        ),
+                    ));
+                }
+            };
+            let size = |d: &Node, name: &str| -> Result<usize, CalibError> {
                 match d.value {
-                    Value::Int(v) if (0..=1_000_000).contains(&v) => Ok(v as usize),
+                    Value::Int(v) if (0..=MAX_MATRIX_ITEMS as i64).contains(&v) => Ok(v as usize),
                     _ => Err(ctx.at(
                         d.line,
                         format!(
-                            "'{key}' {name}: expected a small non-negative integer, got {}",
+                            "'{key}' {name}: expected an integer from 0 to {MAX_MATRIX_ITEMS}, got {}",
                             describe(&d.value)
                         ),
                     )),
                 }
             };
-            let (rows, cols) = (dim("rows")?, dim("cols")?);
+            let field = |name: &str, what: &str| {
+                n.get(name).ok_or_else(|| {
+                    ctx.at(n.line, format!("'{key}': missing '{name}' in the {what}"))
+                })
+            };
+            let (rows, cols) = if nd {
+                for name in ["rows", "cols"] {
+                    if let Some(d) = n.get(name) {
+                        return Err(ctx.at(
+                            d.line,
+                            format!(
+                                "'{key}': an opencv-nd-matrix gives its shape as 'sizes', not \
+                                 '{name}'"
+                            ),
+                        ));
+                    }
+                }
+                let s = field("sizes", "opencv-nd-matrix")?;
+                let sizes = match s.value.as_seq() {
+                    Some(items) => items
+                        .iter()
+                        .map(|d| size(d, "sizes"))
+                        .collect::<Result<Vec<_>, _>>()?,
+                    // FileStorage XML writes a one-element sequence as a bare number.
+                    None => vec![size(s, "sizes")?],
+                };
+                let total = sizes
+                    .iter()
+                    .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+                    .filter(|&t| t <= MAX_MATRIX_ITEMS)
+                    .ok_or_else(|| {
+                        ctx.at(
+                            s.line,
+                            format!(
+                                "'{key}' sizes {sizes:?}: more than {MAX_MATRIX_ITEMS} numbers"
+                            ),
+                        )
+                    })?;
+                let non_unit: Vec<usize> = sizes.iter().copied().filter(|&d| d != 1).collect();
+                match (sizes.as_slice(), non_unit.len()) {
+                    ([], _) => {
+                        return Err(ctx.at(s.line, format!("'{key}' sizes: expected 1 or more")));
+                    }
+                    ([n], _) => (*n, 1),
+                    ([r, c], _) => (*r, *c),
+                    (_, 0 | 1) => (total, 1),
+                    _ => {
+                        return Err(ctx.at(
+                            s.line,
+                            format!(
+                                "'{key}' sizes {sizes:?}: expected a vector or a 2-D matrix, got \
+                                 {} dimensions",
+                                sizes.len()
+                            ),
+                        ));
+                    }
+                }
+            } else {
+                let what = "opencv-matrix";
+                (
+                    size(field("rows", what)?, "rows")?,
+                    size(field("cols", what)?, "cols")?,
+                )
+            };
+            if rows.checked_mul(cols).is_none_or(|t| t > MAX_MATRIX_ITEMS) {
+                return Err(ctx.at(
+                    n.line,
+                    format!("'{key}': {rows} x {cols} is more than {MAX_MATRIX_ITEMS} numbers"),
+                ));
+            }
+            let mut single = false;
             if let Some(dt) = n.get("dt") {
-                let ok = matches!(&dt.value, Value::Str(s) if s == "d" || s == "f");
+                single = matches!(&dt.value, Value::Str(s) if s == "f");
+                let ok = single || matches!(&dt.value, Value::Str(s) if s == "d");
                 if !ok {
                     return Err(ctx.at(
                         dt.line,
@@ -222,13 +298,18 @@ fn matrix(ctx: &Ctx, n: &Node, key: &str) -> Result<(usize, usize, Vec<f64>), Ca
                     ));
                 }
             }
-            let data = n.get("data").ok_or_else(|| {
-                ctx.at(
-                    n.line,
-                    format!("'{key}': missing 'data' in the opencv-matrix"),
-                )
-            })?;
-            let d = numbers(ctx, data, &data_what)?;
+            let what = if nd {
+                "opencv-nd-matrix"
+            } else {
+                "opencv-matrix"
+            };
+            let data = field("data", what)?;
+            let mut d = numbers(ctx, data, &data_what)?;
+            if single {
+                // `dt: f` holds floats printed to 9 digits: OpenCV reads them back as the floats
+                // they were, and so does this reader.
+                d.iter_mut().for_each(|v| *v = *v as f32 as f64);
+            }
             if d.len() != rows * cols {
                 return Err(ctx.at(
                     data.line,
@@ -387,13 +468,20 @@ fn block_mapping(
         } else {
             scalar(ctx, rest, key_line)?
         };
-        if let Some(t) = tag
-            && (t == "!!opencv-matrix" || t == "!<tag:yaml.org,2002:opencv-matrix>")
-        {
+        let type_id = tag.and_then(|t| {
+            let t = t.strip_prefix("!!").or_else(|| {
+                t.strip_prefix("!<tag:yaml.org,2002:")
+                    .and_then(|t| t.strip_suffix('>'))
+            })?;
+            ["opencv-matrix", "opencv-nd-matrix"]
+                .into_iter()
+                .find(|&id| id == t)
+        });
+        if let Some(type_id) = type_id {
             let Value::Dict(d) = &mut node.value else {
                 return Err(ctx.at(
                     key_line,
-                    format!("'{key}': expected rows/cols/dt/data under the !!opencv-matrix tag"),
+                    format!("'{key}': expected a mapping (rows/cols or sizes, dt, data) under the !!{type_id} tag"),
                 ));
             };
             d.insert(
@@ -402,7 +490,7 @@ fn block_mapping(
                     "type_id".to_string(),
                     Node {
                         line: key_line,
-                        value: Value::Str("opencv-matrix".into()),
+                        value: Value::Str(type_id.into()),
                     },
                 ),
             );
@@ -578,6 +666,198 @@ fn scalar(ctx: &Ctx, s: &str, line: usize) -> Result<Node, CalibError> {
     Ok(Node { line, value })
 }
 
+// ---------------------------------------------------------------------------------------------
+// FileStorage XML (`<opencv_storage>`), parsed by roxmltree into the same tree.
+
+/// Parses FileStorage XML, then reads the camera.
+pub(super) fn parse_xml(ctx: &Ctx, text: &str) -> Result<CameraModel, CalibError> {
+    let root = parse_xml_tree(ctx, text)?;
+    from_node(ctx, &root)
+}
+
+/// FileStorage XML as a tree: an element with child elements is a mapping (or, when every
+/// child is `<_>`, a sequence), an element with text is a scalar, or a sequence when the text
+/// holds several whitespace-separated items (FileStorage writes sequences of numbers so);
+/// `type_id="opencv-matrix"` and `type_id="opencv-nd-matrix"` become the `type_id` key, as in
+/// JSON. A DTD (and so any entity beyond XML's five) is refused.
+pub(super) fn parse_xml_tree(ctx: &Ctx, text: &str) -> Result<Node, CalibError> {
+    let doc = roxmltree::Document::parse(text).map_err(|e| match e {
+        // roxmltree places this one at the start; the problem is at the end.
+        roxmltree::Error::UnclosedRootNode => ctx.at(
+            text.lines().count().max(1),
+            "not well-formed FileStorage XML: the file ends before </opencv_storage> \
+             (truncated?)",
+        ),
+        roxmltree::Error::DtdDetected => ctx.at(
+            text.find("<!DOCTYPE")
+                .map_or(1, |i| 1 + text[..i].matches('\n').count()),
+            "not well-formed FileStorage XML: a DTD (<!DOCTYPE ...>) is not part of a \
+             FileStorage file, and its entities are not expanded",
+        ),
+        e => ctx.at(
+            e.pos().row as usize,
+            format!("not well-formed FileStorage XML: {e}"),
+        ),
+    })?;
+    let root = doc.root_element();
+    if root.tag_name().name() != "opencv_storage" {
+        return Err(ctx.at(
+            xml_line(&doc, root),
+            format!(
+                "expected <opencv_storage> as the root element, got <{}>",
+                root.tag_name().name()
+            ),
+        ));
+    }
+    let mut node = xml_node(ctx, &doc, root, 0)?;
+    if !matches!(node.value, Value::Dict(_)) {
+        // An empty storage.
+        node.value = Value::Dict(Vec::new());
+    }
+    Ok(node)
+}
+
+fn xml_line(doc: &roxmltree::Document, n: roxmltree::Node) -> usize {
+    doc.text_pos_at(n.range().start).row as usize
+}
+
+fn xml_node(
+    ctx: &Ctx,
+    doc: &roxmltree::Document,
+    el: roxmltree::Node,
+    depth: usize,
+) -> Result<Node, CalibError> {
+    let line = xml_line(doc, el);
+    if depth > MAX_YAML_DEPTH {
+        return Err(ctx.at(
+            line,
+            format!("elements nested deeper than {MAX_YAML_DEPTH} levels"),
+        ));
+    }
+    let name = el.tag_name().name();
+    let children: Vec<roxmltree::Node> = el.children().filter(|c| c.is_element()).collect();
+    let text: String = el
+        .children()
+        .filter(|c| c.is_text())
+        .filter_map(|c| c.text())
+        .collect();
+    let type_id = el.attribute("type_id");
+    if let Some(t) = type_id
+        && t != "opencv-matrix"
+        && t != "opencv-nd-matrix"
+    {
+        return Err(ctx.at(
+            line,
+            format!("<{name}>: expected type_id opencv-matrix or opencv-nd-matrix, got '{t}'"),
+        ));
+    }
+    if !children.is_empty() {
+        if !text.trim().is_empty() {
+            return Err(ctx.at(
+                line,
+                format!("<{name}> holds both text and elements: expected one or the other"),
+            ));
+        }
+        let items_named_ = children
+            .iter()
+            .filter(|c| c.tag_name().name() == "_")
+            .count();
+        if items_named_ == children.len() && type_id.is_none() {
+            let items = children
+                .iter()
+                .map(|&c| xml_node(ctx, doc, c, depth + 1))
+                .collect::<Result<_, _>>()?;
+            return Ok(Node {
+                line,
+                value: Value::List(items),
+            });
+        }
+        if items_named_ > 0 {
+            return Err(ctx.at(
+                line,
+                format!("<{name}> mixes <_> sequence items with named elements"),
+            ));
+        }
+        let mut items: Vec<(String, Node)> = Vec::with_capacity(children.len() + 1);
+        if let Some(t) = type_id {
+            items.push((
+                "type_id".into(),
+                Node {
+                    line,
+                    value: Value::Str(t.into()),
+                },
+            ));
+        }
+        for &c in &children {
+            let key = c.tag_name().name();
+            if items.iter().any(|(k, _)| k == key) {
+                return Err(ctx.at(xml_line(doc, c), format!("duplicate key '{key}'")));
+            }
+            let mut child = xml_node(ctx, doc, c, depth + 1)?;
+            // A matrix's data and sizes are sequences even when they hold one number.
+            if type_id.is_some()
+                && matches!(key, "data" | "sizes")
+                && child.value.as_seq().is_none()
+            {
+                let one = std::mem::replace(&mut child.value, Value::None);
+                child.value = Value::List(vec![Node {
+                    line: child.line,
+                    value: one,
+                }]);
+            }
+            items.push((key.to_string(), child));
+        }
+        return Ok(Node {
+            line,
+            value: Value::Dict(items),
+        });
+    }
+    if let Some(t) = type_id {
+        return Err(ctx.at(
+            line,
+            format!("<{name}>: expected rows, cols (or sizes), dt and data elements in the {t}"),
+        ));
+    }
+    // Scalars and sequences of scalars: whitespace-separated items, strings in double quotes.
+    // Items' lines count from where the text starts (it may begin on the next line).
+    let text_line = el
+        .children()
+        .find(|c| c.is_text())
+        .map_or(line, |c| xml_line(doc, c));
+    let mut items = Vec::new();
+    let mut rest = text.as_str();
+    let mut offset = 0usize;
+    loop {
+        let trimmed = rest.trim_start();
+        offset += rest.len() - trimmed.len();
+        rest = trimmed;
+        if rest.is_empty() {
+            break;
+        }
+        let len = if let Some(quoted) = rest.strip_prefix('"') {
+            match quoted.find('"') {
+                Some(i) => i + 2,
+                None => {
+                    return Err(ctx.at(line, format!("<{name}>: unterminated quoted string")));
+                }
+            }
+        } else {
+            rest.find(char::is_whitespace).unwrap_or(rest.len())
+        };
+        let item_line = text_line + text[..offset].bytes().filter(|&b| b == b'\n').count();
+        items.push(scalar(ctx, &rest[..len], item_line)?);
+        rest = &rest[len..];
+        offset += len;
+    }
+    Ok(match items.len() {
+        1 => items.pop().expect("one item"),
+        _ => Node {
+            line,
+            value: Value::List(items),
+        },
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use std::path::PathBuf;
@@ -613,11 +893,50 @@ mod tests {
     }
 
     #[test]
+    fn xml_tree_shapes() {
+        // `<_>` items are a sequence, several numbers in one element are a sequence, a quoted
+        // string with spaces is one string, a one-number nd-matrix still has a list as data,
+        // and comments and entities are read as XML reads them.
+        let text = "<?xml version=\"1.0\"?>\n<opencv_storage>\n<!-- made by hand -->\n\
+                    <views>\n  <_>1</_>\n  <_>\"a b\"</_></views>\n\
+                    <image_size>\n  640 480</image_size>\n<note>x&amp;y</note>\n\
+                    <one type_id=\"opencv-nd-matrix\"><sizes>1</sizes><dt>d</dt><data>2.5</data></one>\n\
+                    <m><a>1</a></m>\n</opencv_storage>\n";
+        let tree = parse_xml_tree(&ctx(), text).unwrap();
+        let views = tree.get("views").unwrap().value.as_seq().unwrap();
+        assert_eq!(views[0].value, Value::Int(1));
+        assert_eq!(views[1].value, Value::Str("a b".into()));
+        let size = tree.get("image_size").unwrap();
+        assert_eq!(size.line, 7);
+        assert_eq!(size.value.as_seq().unwrap()[1].line, 8);
+        assert_eq!(tree.get("note").unwrap().value, Value::Str("x&y".into()));
+        let one = tree.get("one").unwrap();
+        assert_eq!(matrix(&ctx(), one, "one").unwrap(), (1, 1, vec![2.5]));
+        assert_eq!(
+            tree.get("m").unwrap().get("a").unwrap().value,
+            Value::Int(1)
+        );
+        let e = parse_xml_tree(&ctx(), "<opencv_storage><m>1<a>2</a></m></opencv_storage>")
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("holds both text and elements"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn deep_nesting_is_an_error_not_a_stack_overflow() {
         let text: String = (0..1000)
             .map(|i| format!("{}k:\n", " ".repeat(i)))
             .collect();
         let e = parse_yaml_tree(&ctx(), &text).unwrap_err();
+        assert!(e.to_string().contains("nested deeper than 32"), "{e}");
+        let xml = format!(
+            "<opencv_storage>{}{}</opencv_storage>",
+            "<a>".repeat(1000),
+            "</a>".repeat(1000)
+        );
+        let e = parse_xml_tree(&ctx(), &xml).unwrap_err();
         assert!(e.to_string().contains("nested deeper than 32"), "{e}");
     }
 
