@@ -19,7 +19,7 @@ pub use error::CalibError;
 pub use extrinsics::RigidTransform;
 pub use io::cameramodel::to_string as cameramodel_to_string;
 pub use io::{
-    CameraFileFormat, parse_camera_str, parse_cameramodel_str, parse_opencv_str, read_camera_file,
-    write_cameramodel,
+    CameraFileFormat, decode_text, parse_camera_str, parse_cameramodel_str, parse_opencv_str,
+    read_camera_file, read_text, write_cameramodel,
 };
 pub use lens::{LensModel, Projection, SparseProjection, SplineConfig, SplineGradient};

@@ -14,6 +14,9 @@ pub mod undistort;
 pub mod validate;
 
 pub use camera_set::{CameraSet, CameraSetError, PlatePattern, PlateSequence, ShootCamera};
-pub use plate::{ColorEncoding, LinearImage, Plate, PlateData, PlateError, SampleType};
+pub use plate::{
+    ColorEncoding, LinearImage, Plate, PlateData, PlateError, SampleType, check_declared_size,
+    check_exr_size,
+};
 pub use shoot::{Shoot, ShootError, ShootManifest};
 pub use undistort::{FovPolicy, Interpolation, UndistortError, Undistorter};

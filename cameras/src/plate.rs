@@ -165,16 +165,51 @@ impl Plate {
         if !path.exists() {
             return Err(err("no such file".into()));
         }
-        if is_exr(path) {
-            read_exr(path).map_err(err)
+        let plate = if is_exr(path) {
+            check_exr_size(path).map_err(err)?;
+            read_exr(path).map_err(err)?
         } else {
-            let img = image::ImageReader::open(path)
-                .map_err(|e| err(e.to_string()))?
-                .with_guessed_format()
-                .map_err(|e| err(e.to_string()))?
+            let reader = || {
+                image::ImageReader::open(path)
+                    .map_err(|e| err(e.to_string()))?
+                    .with_guessed_format()
+                    .map_err(|e| err(e.to_string()))
+            };
+            // The header first: the size it declares must fit the file before anything is
+            // allocated for it.
+            let (w, h) = reader()?
+                .into_dimensions()
+                .map_err(|e| err(format!("cannot decode image: {e}")))?;
+            check_declared_size(path, w as u64, h as u64, 1).map_err(err)?;
+            let img = reader()?
                 .decode()
                 .map_err(|e| err(format!("cannot decode image: {e}")))?;
-            from_dynamic(img).map_err(err)
+            from_dynamic(img).map_err(err)?
+        };
+        plate.check_finite().map_err(err)?;
+        Ok(plate)
+    }
+
+    /// Float samples must be finite: a NaN or an infinity would poison every energy that
+    /// touches the pixel.
+    fn check_finite(&self) -> Result<(), String> {
+        let bad = match &self.data {
+            PlateData::U8(_) | PlateData::U16(_) => None,
+            PlateData::F16(v) => v.iter().position(|x| !x.to_f32().is_finite()),
+            PlateData::F32(v) => v.iter().position(|x| !x.is_finite()),
+        };
+        match bad {
+            None => Ok(()),
+            Some(i) => {
+                let ch = self.channels as usize;
+                let px = i / ch;
+                let (x, y) = (px % self.width as usize, px / self.width as usize);
+                Err(format!(
+                    "sample at x {x}, y {y}, channel {} is not finite ({})",
+                    i % ch,
+                    self.data.normalized(i)
+                ))
+            }
         }
     }
 
@@ -293,6 +328,54 @@ impl Plate {
         }
         Self::from_linear_f32(&self.to_linear_f32(), sample_type, encoding)
     }
+}
+
+/// How many decoded bytes one byte of an image file may expand to: above the largest ratio of
+/// the codecs involved (deflate, as in PNG, TIFF and OpenEXR's ZIP, tops out near 1032:1; LZW
+/// near 2730:1), so that no real file is refused, while a 100-byte file cannot ask for
+/// gigabytes.
+const MAX_EXPANSION: u64 = 4096;
+
+/// Refuses a declared image size the file cannot possibly hold (`samples` per pixel at one byte
+/// each at least), before anything is allocated for it.
+pub fn check_declared_size(
+    path: &Path,
+    width: u64,
+    height: u64,
+    samples: u64,
+) -> Result<(), String> {
+    let file_len = std::fs::metadata(path).map_err(|e| e.to_string())?.len();
+    let declared = width.saturating_mul(height).saturating_mul(samples.max(1));
+    let most = file_len
+        .saturating_mul(MAX_EXPANSION)
+        .saturating_add(1 << 20);
+    if declared > most {
+        return Err(format!(
+            "declares {width}x{height} pixels, more than a {file_len}-byte file can hold \
+             (truncated or corrupt header?)"
+        ));
+    }
+    Ok(())
+}
+
+/// [`check_declared_size`] for every layer of an OpenEXR file, from its header alone.
+pub fn check_exr_size(path: &Path) -> Result<(), String> {
+    let meta =
+        exr::meta::MetaData::read_from_file(path, false).map_err(|e| format!("OpenEXR: {e}"))?;
+    for h in &meta.headers {
+        let size = h.layer_size;
+        let samples: u64 = h
+            .channels
+            .list
+            .iter()
+            .map(|c| match c.sample_type {
+                exr::meta::attribute::SampleType::F16 => 2,
+                _ => 4,
+            })
+            .sum();
+        check_declared_size(path, size.width() as u64, size.height() as u64, samples)?;
+    }
+    Ok(())
 }
 
 fn is_exr(path: &Path) -> bool {

@@ -21,6 +21,10 @@ pub enum ShootError {
     },
 }
 
+/// The most frames a shoot may hold: about 11.5 hours at 24 fps. Far beyond any face shoot, and a
+/// bound on everything that is sized by the frame range.
+pub const MAX_FRAMES: i64 = 1_000_000;
+
 /// `[shoot]`: frame range, rate and reference camera.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -130,6 +134,13 @@ impl ShootManifest {
                 m.shoot.first_frame, m.shoot.last_frame
             )));
         }
+        let count = m.shoot.last_frame as i128 - m.shoot.first_frame as i128 + 1;
+        if count > MAX_FRAMES as i128 {
+            return Err(bad(format!(
+                "frame range {}..={} holds {count} frames; a shoot has at most {MAX_FRAMES} frames",
+                m.shoot.first_frame, m.shoot.last_frame
+            )));
+        }
         if !(m.shoot.fps.is_finite() && m.shoot.fps > 0.0) {
             return Err(bad(format!("fps must be positive, got {}", m.shoot.fps)));
         }
@@ -151,7 +162,7 @@ impl ShootManifest {
 impl Shoot {
     /// Reads `shoot.toml` and the camera models it names.
     pub fn read(path: &Path) -> Result<Self, ShootError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ShootError::Manifest {
+        let text = facesolve_calib::read_text(path).map_err(|e| ShootError::Manifest {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

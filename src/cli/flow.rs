@@ -47,10 +47,29 @@ impl From<PresetArg> for DisPreset {
     }
 }
 
+/// An image through the plate reader (PNG, JPEG, TIFF or OpenEXR, with its checks), as 8-bit
+/// sRGB RGB: what DIS runs on.
 pub fn read_rgb(path: &Path) -> anyhow::Result<FloatImage> {
-    let img = image::open(path)
-        .with_context(|| format!("cannot read image {}", path.display()))?
-        .to_rgb8();
+    use facesolve::cameras::{ColorEncoding, Plate, PlateData, SampleType};
+    let plate = Plate::read(path)?
+        .convert(SampleType::U8, ColorEncoding::Srgb)
+        .with_context(|| format!("{}", path.display()))?;
+    let PlateData::U8(d) = &plate.data else {
+        anyhow::bail!("{}: not converted to 8 bits", path.display());
+    };
+    let ch = plate.channels as usize;
+    let rgb: Vec<u8> = d
+        .chunks_exact(ch)
+        .flat_map(|p| {
+            if ch < 3 {
+                [p[0]; 3]
+            } else {
+                [p[0], p[1], p[2]]
+            }
+        })
+        .collect();
+    let img = image::RgbImage::from_raw(plate.width, plate.height, rgb)
+        .with_context(|| format!("{}: pixel buffer does not match its size", path.display()))?;
     Ok(FloatImage::from_rgb8(&img))
 }
 

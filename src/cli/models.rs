@@ -75,13 +75,24 @@ pub fn run(cmd: ModelsCommand) -> anyhow::Result<()> {
                 bail!("some models do not verify after fetching");
             }
         }
-        ModelsCommand::List => print_status(&store.verify()),
+        ModelsCommand::List => {
+            print_status(&store.verify());
+            // Missing models are what `list` shows; a manifest that is there but unreadable is
+            // an error.
+            match store.manifest() {
+                Ok(_) | Err(facesolve::networks::StoreError::Missing { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
         ModelsCommand::Verify => {
             let status = store.verify();
             print_status(&status);
-            let bad = status.iter().filter(|s| s.problem.is_some()).count();
-            if bad > 0 {
-                bail!("{bad} model(s) missing or corrupted; run `facesolve models fetch`");
+            let problems: Vec<&str> = status.iter().filter_map(|s| s.problem.as_deref()).collect();
+            if let Some(first) = problems.first() {
+                bail!(
+                    "{} model(s) missing or corrupted (first: {first}); run `facesolve models fetch`",
+                    problems.len()
+                );
             }
         }
         ModelsCommand::Bench {

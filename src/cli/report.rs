@@ -167,7 +167,7 @@ struct ShootDefaults {
 }
 
 fn shoot_defaults(path: &Path) -> anyhow::Result<ShootDefaults> {
-    let text = std::fs::read_to_string(path)
+    let text = facesolve::calib::read_text(path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
     let m = ShootManifest::parse(&text, path)?;
     let root = path.parent().unwrap_or(Path::new("."));
@@ -211,7 +211,16 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .clone()
         .or_else(|| from_shoot(|d| d.reference.clone()))
     else {
-        bail!("no reference track: give --reference, or --shoot with a [matchmove] truth track");
+        match &a.shoot {
+            Some(shoot) => bail!(
+                "no reference track: {} has no [matchmove] truth_json or truth_chan; give \
+                 --reference",
+                shoot.display()
+            ),
+            None => bail!(
+                "no reference track: give --reference, or --shoot with a [matchmove] truth track"
+            ),
+        }
     };
     let mut specs: Vec<TrackSpec> = a
         .solved

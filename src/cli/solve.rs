@@ -145,7 +145,12 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         settings,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
-    let outcome = solve(&request).with_context(|| format!("solving {}", args.shoot.display()))?;
+    let fresh = !args.out.exists();
+    let outcome = solve(&request);
+    if outcome.is_err() && fresh {
+        remove_if_nothing_solved(&args.out);
+    }
+    let outcome = outcome.with_context(|| format!("solving {}", args.shoot.display()))?;
     println!(
         "{}: {} frames solved, {} failed, {} kept from an earlier run, {} not yet solved, {:.1} s",
         args.out.display(),
@@ -159,4 +164,15 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         println!("wrote {}", args.out.join("solved.json").display());
     }
     Ok(())
+}
+
+/// A run directory this process created and that holds no finished frame is removed when the
+/// solve fails, so a failed solve leaves no partial output; one with finished frames is kept for
+/// the rerun to continue from.
+fn remove_if_nothing_solved(out: &std::path::Path) {
+    let frames = out.join("frames");
+    let any_frame = std::fs::read_dir(&frames).is_ok_and(|mut d| d.next().is_some());
+    if !any_frame {
+        let _ = std::fs::remove_dir_all(out);
+    }
 }

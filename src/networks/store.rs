@@ -205,6 +205,7 @@ fn check_sha256(path: &Path, expected: &str, fix: &'static str) -> Result<(), St
 
 /// What `manifest.json` records about one converted model.
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ManifestEntry {
     pub tflite_sha256: String,
     /// SHA-256 of the converter scripts that made the files: a changed converter re-converts.
@@ -217,6 +218,7 @@ pub struct ManifestEntry {
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     pub models: BTreeMap<String, ManifestEntry>,
 }
@@ -297,11 +299,40 @@ impl ModelStore {
                 fix: FETCH,
             });
         }
-        let text = fs::read_to_string(&path).map_err(io_err(&path))?;
-        serde_json::from_str(&text).map_err(|e| StoreError::Manifest {
-            path,
-            detail: e.to_string(),
-        })
+        let text = crate::calib::read_text(&path).map_err(io_err(&path))?;
+        let bad = |detail: String| StoreError::Manifest {
+            path: path.clone(),
+            detail,
+        };
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        for (name, e) in &m.models {
+            if !ModelId::ALL.iter().any(|id| id.stem() == name) {
+                let known: Vec<&str> = ModelId::ALL.iter().map(|id| id.stem()).collect();
+                return Err(bad(format!(
+                    "unknown model '{name}' (known: {}); run `{FETCH}`",
+                    known.join(", ")
+                )));
+            }
+            let hashes = [
+                ("tflite_sha256", &e.tflite_sha256),
+                ("onnx_sha256", &e.onnx_sha256),
+                ("jvp_sha256", &e.jvp_sha256),
+            ];
+            for (key, h) in hashes {
+                if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit()) {
+                    return Err(bad(format!(
+                        "models.{name}.{key}: expected 64 hexadecimal digits, got '{h}'; run \
+                         `{FETCH}`"
+                    )));
+                }
+            }
+            if !e.conversion_max_rel_error.is_finite() {
+                return Err(bad(format!(
+                    "models.{name}.conversion_max_rel_error is not finite; run `{FETCH}`"
+                )));
+            }
+        }
+        Ok(m)
     }
 
     /// The converted files of a model, checked against the manifest's SHA-256 (a few ms).
@@ -312,6 +343,12 @@ impl ModelStore {
             jvp: self.jvp_path(id),
             reference_dir: self.reference_dir(id),
         };
+        // A manifest that is there but broken is the problem to report, missing files or not.
+        let manifest = if self.manifest_path().exists() {
+            Some(self.manifest()?)
+        } else {
+            None
+        };
         for p in [&files.onnx, &files.jvp] {
             if !p.exists() {
                 return Err(StoreError::Missing {
@@ -321,7 +358,10 @@ impl ModelStore {
                 });
             }
         }
-        let manifest = self.manifest()?;
+        let manifest = match manifest {
+            Some(m) => m,
+            None => self.manifest()?,
+        };
         let entry = manifest
             .models
             .get(id.stem())

@@ -114,7 +114,7 @@ impl Track {
 }
 
 fn read_text(path: &Path) -> Result<String, ReportError> {
-    std::fs::read_to_string(path).map_err(|source| ReportError::Read {
+    crate::calib::read_text(path).map_err(|source| ReportError::Read {
         path: path.to_path_buf(),
         source,
     })
@@ -287,8 +287,10 @@ impl Matchmove {
     }
 }
 
-// docs/shoot.md's `matchmove.json`; other keys are ignored. Field order is the file's key order.
+// docs/shoot.md's `matchmove.json`; any other key is an error (a typo such as `ocluded` must
+// not silently drop a field). Field order is the file's key order.
 #[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 struct JsonFile {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     fps: Option<f64>,
@@ -300,6 +302,7 @@ struct JsonFile {
 }
 
 #[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 struct JsonFrame {
     frame: i64,
     rotation_xyz_rad: [f64; 3],
@@ -317,6 +320,7 @@ struct JsonFrame {
 }
 
 #[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 struct JsonJaw {
     rotation_xyz_rad: [f64; 3],
     translation_m: [f64; 3],

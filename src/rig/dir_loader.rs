@@ -115,15 +115,28 @@ fn other() -> SurfaceToml {
     SurfaceToml::Other
 }
 
-/// Loads `path`: a directory holding rig.toml, or the rig.toml file itself.
+/// Loads `path`: a directory holding rig.toml, or the rig.toml file itself. An error in a file
+/// the rig.toml names (an OBJ, a weights file) names the rig.toml too.
 pub fn load(path: &Path) -> Result<Rig, RigError> {
     let toml_path = if path.is_dir() {
         path.join("rig.toml")
     } else {
         path.to_path_buf()
     };
+    load_toml(&toml_path).map_err(|e| {
+        let shown = e.to_string();
+        if shown.starts_with(&*toml_path.to_string_lossy()) {
+            e
+        } else {
+            RigError::file(&toml_path, shown)
+        }
+    })
+}
+
+fn load_toml(toml_path: &Path) -> Result<Rig, RigError> {
+    let toml_path = toml_path.to_path_buf();
     let dir = toml_path.parent().unwrap_or(Path::new(".")).to_path_buf();
-    let text = std::fs::read_to_string(&toml_path).map_err(|error| RigError::Io {
+    let text = crate::calib::read_text(&toml_path).map_err(|error| RigError::Io {
         path: toml_path.clone(),
         error,
     })?;
@@ -412,7 +425,7 @@ pub fn save(rig: &Rig, dir: &Path) -> Result<(), RigError> {
 }
 
 fn read_weights(path: &Path) -> Result<Vec<f64>, RigError> {
-    let text = std::fs::read_to_string(path).map_err(|error| RigError::Io {
+    let text = crate::calib::read_text(path).map_err(|error| RigError::Io {
         path: path.to_path_buf(),
         error,
     })?;

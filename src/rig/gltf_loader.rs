@@ -60,8 +60,7 @@ fn surface_for(name: &str) -> Surface {
 /// weights on a jaw joint make them follow the jaw (otherwise they follow the head).
 pub fn load(path: &Path) -> Result<Rig, RigError> {
     let err = |m: String| RigError::file(path, m);
-    let (doc, buffers, _images) =
-        gltf::import(path).map_err(|e| err(format!("not a readable glTF 2.0 file: {e}")))?;
+    let (doc, buffers) = import(path).map_err(err)?;
     let world = world_transforms(&doc);
     let mut nodes: Vec<gltf::Node> = doc
         .nodes()
@@ -163,6 +162,144 @@ pub fn load(path: &Path) -> Result<Rig, RigError> {
     .map_err(|e| err(e.to_string()))
 }
 
+/// The document and its buffers (images are not needed). Buffers must be in the file, in data:
+/// URIs, or in files beside it or below it: a rig cannot make the loader read elsewhere.
+fn import(path: &Path) -> Result<(gltf::Document, Vec<gltf::buffer::Data>), String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let bytes = if bytes.starts_with(b"glTF") {
+        bytes
+    } else {
+        // JSON glTF: the same encoding check as every text reader.
+        crate::calib::decode_text(bytes)
+            .map_err(|m| {
+                format!(
+                    "not a readable glTF 2.0 file: neither binary glTF (which starts with \
+                     'glTF') nor JSON text ({m})"
+                )
+            })?
+            .into_bytes()
+    };
+    let unreadable = |e: gltf::Error| format!("not a readable glTF 2.0 file: {e}");
+    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(&bytes).map_err(unreadable)?;
+    for b in document.buffers() {
+        if let gltf::buffer::Source::Uri(uri) = b.source()
+            && !uri.starts_with("data:")
+        {
+            let p = Path::new(uri);
+            let escapes = p.is_absolute()
+                || uri.contains(':')
+                || p.components()
+                    .any(|c| !matches!(c, std::path::Component::Normal(_)));
+            if escapes {
+                return Err(format!(
+                    "buffer {} names '{uri}', outside the rig's directory; buffers must be \
+                     embedded, data: URIs or relative paths below the .gltf",
+                    b.index()
+                ));
+            }
+            let file = path.parent().unwrap_or(Path::new(".")).join(p);
+            if let Err(e) = std::fs::metadata(&file) {
+                return Err(format!("buffer {}: {}: {e}", b.index(), file.display()));
+            }
+        }
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(|e| match e {
+        gltf::Error::Io(io) => format!("a buffer file beside it cannot be read: {io}"),
+        e => unreadable(e),
+    })?;
+    Ok((document, buffers))
+}
+
+/// Checks an accessor before the gltf crate's reader iterates it: the type the rig needs, and
+/// every item inside its buffer view and buffer (the reader would panic on a type mismatch and
+/// silently stop short on a view too small for the declared count).
+fn check_accessor(
+    acc: &gltf::Accessor,
+    buffers: &[gltf::buffer::Data],
+    what: &str,
+    dims: gltf::accessor::Dimensions,
+    types: &[gltf::accessor::DataType],
+) -> Result<(), String> {
+    let i = acc.index();
+    if acc.dimensions() != dims || !types.contains(&acc.data_type()) {
+        return Err(format!(
+            "accessor {i} ({what}) holds {:?} {:?}; expected {dims:?} of {types:?}",
+            acc.dimensions(),
+            acc.data_type()
+        ));
+    }
+    if acc.sparse().is_some() {
+        return Err(format!(
+            "accessor {i} ({what}) is sparse; sparse accessors are not supported"
+        ));
+    }
+    let Some(view) = acc.view() else {
+        return Err(format!("accessor {i} ({what}) has no buffer view"));
+    };
+    let (elem, count) = (acc.size(), acc.count());
+    let stride = view.stride().unwrap_or(elem);
+    if stride < elem {
+        return Err(format!(
+            "accessor {i} ({what}): byte stride {stride} is less than its {elem}-byte items"
+        ));
+    }
+    let needed = match count {
+        0 => Some(0),
+        n => (n - 1)
+            .checked_mul(stride)
+            .and_then(|b| b.checked_add(elem))
+            .and_then(|b| b.checked_add(acc.offset())),
+    };
+    let buffer_len = buffers.get(view.buffer().index()).map_or(0, |b| b.len());
+    let view_end = view.offset().checked_add(view.length());
+    if needed.is_none_or(|n| n > view.length()) || view_end.is_none_or(|e| e > buffer_len) {
+        return Err(format!(
+            "accessor {i} ({what}) declares {count} {dims:?} items at offset {} but its buffer \
+             view {} holds {} bytes (of a {buffer_len}-byte buffer)",
+            acc.offset(),
+            view.index(),
+            view.length()
+        ));
+    }
+    Ok(())
+}
+
+/// Every accessor a primitive's reads will touch, checked first.
+fn check_primitive(
+    prim: &gltf::Primitive,
+    buffers: &[gltf::buffer::Data],
+    skinned: bool,
+) -> Result<(), String> {
+    use gltf::Semantic;
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let pi = prim.index();
+    let pos = prim
+        .get(&Semantic::Positions)
+        .ok_or_else(|| format!("mesh primitive {pi} has no POSITION"))?;
+    check_accessor(&pos, buffers, "POSITION", D::Vec3, &[T::F32])?;
+    if let Some(a) = prim.indices() {
+        check_accessor(&a, buffers, "indices", D::Scalar, &[T::U8, T::U16, T::U32])?;
+    }
+    if let Some(a) = prim.get(&Semantic::TexCoords(0)) {
+        check_accessor(&a, buffers, "TEXCOORD_0", D::Vec2, &[T::F32, T::U8, T::U16])?;
+    }
+    if skinned {
+        if let Some(a) = prim.get(&Semantic::Joints(0)) {
+            check_accessor(&a, buffers, "JOINTS_0", D::Vec4, &[T::U8, T::U16])?;
+        }
+        if let Some(a) = prim.get(&Semantic::Weights(0)) {
+            check_accessor(&a, buffers, "WEIGHTS_0", D::Vec4, &[T::F32, T::U8, T::U16])?;
+        }
+    }
+    for t in prim.morph_targets() {
+        if let Some(a) = t.positions() {
+            check_accessor(&a, buffers, "morph target POSITION", D::Vec3, &[T::F32])?;
+        }
+    }
+    Ok(())
+}
+
 fn read_node(
     node: &gltf::Node,
     world: &[Option<Matrix4<f64>>],
@@ -195,6 +332,11 @@ fn read_node(
     let joint_mats: Vec<Matrix4<f64>> = match &skin {
         None => Vec::new(),
         Some(s) => {
+            if let Some(a) = s.inverse_bind_matrices() {
+                use gltf::accessor::{DataType as T, Dimensions as D};
+                check_accessor(&a, buffers, "inverseBindMatrices", D::Mat4, &[T::F32])
+                    .map_err(err)?;
+            }
             let reader = s.reader(|b| Some(&buffers[b.index()]));
             let ibms: Vec<Matrix4<f64>> = match reader.read_inverse_bind_matrices() {
                 Some(it) => it
@@ -239,6 +381,7 @@ fn read_node(
                 prim.morph_targets().len()
             )));
         }
+        check_primitive(&prim, buffers, skin.is_some()).map_err(err)?;
         let reader = prim.reader(|b| Some(&buffers[b.index()]));
         let p: Vec<Vector3<f64>> = reader
             .read_positions()

@@ -39,7 +39,7 @@ pub fn read(path: &Path) -> Result<ObjMesh, RigError> {
 }
 
 pub fn read_with(path: &Path, seams: UvSeams) -> Result<ObjMesh, RigError> {
-    let text = std::fs::read_to_string(path).map_err(|error| RigError::Io {
+    let text = crate::calib::read_text(path).map_err(|error| RigError::Io {
         path: path.to_path_buf(),
         error,
     })?;

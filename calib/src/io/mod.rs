@@ -89,20 +89,59 @@ pub fn read_camera_file(path: &Path) -> Result<CameraModel, CalibError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let text = std::str::from_utf8(&bytes).map_err(|e| {
-        let line = 1 + bytes[..e.valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count();
+    let text = decode_text(bytes).map_err(|message| {
+        let line = message
+            .split_once("at line ")
+            .and_then(|(_, r)| r.split(',').next()?.parse().ok())
+            .unwrap_or(1);
         CalibError::Parse {
             path: path.to_path_buf(),
             line,
-            message: "file is not UTF-8 text: expected an mrcal .cameramodel or an OpenCV \
-                      FileStorage YAML/JSON camera file"
-                .into(),
+            message: format!(
+                "file is {message}; expected an mrcal .cameramodel or an OpenCV FileStorage \
+                 YAML/JSON/XML camera file"
+            ),
         }
     })?;
+    let text = text.as_str();
     parse_camera_str(text, path).map(|(cam, _)| cam)
+}
+
+/// Reads a text file that must be UTF-8 (an optional byte-order mark is dropped). A file that is
+/// not is an `InvalidData` error that says what it is instead (UTF-16, or where the first
+/// invalid byte is), for every facesolve reader of text files.
+pub fn read_text(path: &Path) -> std::io::Result<String> {
+    let bytes = std::fs::read(path)?;
+    decode_text(bytes).map_err(|m| std::io::Error::new(std::io::ErrorKind::InvalidData, m))
+}
+
+/// The UTF-8 text of `bytes`, or what is wrong with it (see [`read_text`]).
+pub fn decode_text(bytes: Vec<u8>) -> Result<String, String> {
+    if bytes.starts_with(&[0xff, 0xfe]) || bytes.starts_with(&[0xfe, 0xff]) {
+        return Err(
+            "not UTF-8 text: it starts with a UTF-16 byte-order mark; save it as UTF-8".into(),
+        );
+    }
+    match String::from_utf8(bytes) {
+        Ok(s) => Ok(match s.strip_prefix('\u{feff}') {
+            Some(rest) => rest.to_string(),
+            None => s,
+        }),
+        Err(e) => {
+            let b = e.as_bytes();
+            let at = e.utf8_error().valid_up_to();
+            let line = 1 + b[..at].iter().filter(|&&c| c == b'\n').count();
+            let column = 1 + at
+                - b[..at]
+                    .iter()
+                    .rposition(|&c| c == b'\n')
+                    .map_or(0, |i| i + 1);
+            Err(format!(
+                "not UTF-8 text: byte 0x{:02x} at line {line}, column {column}; save it as UTF-8",
+                b[at]
+            ))
+        }
+    }
 }
 
 /// Parses camera-file text of any supported format (see [`read_camera_file`]); `path` only names

@@ -104,6 +104,11 @@ impl FlowField {
     /// Reads a flow EXR with channels `u` and `v` (as [`FlowField::write_exr`] writes).
     pub fn read_exr(path: &Path) -> Result<FlowField, FlowError> {
         use exr::prelude::*;
+        let bad = |message: String| FlowError::File {
+            path: path.to_owned(),
+            message,
+        };
+        crate::cameras::check_exr_size(path).map_err(|e| bad(format!("not a flow EXR: {e}")))?;
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
@@ -124,7 +129,20 @@ impl FlowField {
                 path: path.to_owned(),
                 message: format!("not a flow EXR with float channels u and v: {e}"),
             })?;
-        Ok(image.layer_data.channel_data.pixels)
+        let field = image.layer_data.channel_data.pixels;
+        if let Some(i) = field
+            .data
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(bad(format!(
+                "flow at x {}, y {} is not finite ({:?})",
+                i % field.width,
+                i / field.width,
+                field.data[i]
+            )));
+        }
+        Ok(field)
     }
 }
 
