@@ -23,12 +23,12 @@ cp "$work/shoot/matchmove.chan" "$work/shoot/artist_matchmove.chan" "$c/chan/"
 cp "$work/shoot/matchmove.json" "$c/matchmove/"
 # The malformed corpus (tests/malformed/) seeds every target with near-misses.
 m="$repo/tests/malformed"
-for f in "$m"/shoot/*; do cp "$f" "$c/shoot/"; done
+for f in "$m"/shoot/*.toml; do cp "$f" "$c/shoot/"; done
 for f in "$m"/tracks/*.chan; do cp "$f" "$c/chan/"; done
 for f in "$m"/tracks/*.json; do cp "$f" "$c/matchmove/"; done
 for f in "$m"/rig/*.obj; do cp "$f" "$c/obj/"; done
-for f in "$m"/gltf/*; do cp "$f" "$c/gltf/"; done
-for f in "$m"/models/*; do cp "$f" "$c/models_manifest/"; done
+for f in "$m"/gltf/*.gl*; do cp "$f" "$c/gltf/"; done
+for f in "$m"/models/*.json; do cp "$f" "$c/models_manifest/"; done
 # OBJ: the exported neutral and one blendshape (short ones: libFuzzer's -max_len applies).
 cp "$work/rig/neutral.obj" "$c/obj/neutral.obj"
 head -c 4000 "$work/rig/neutral.obj" > "$c/obj/neutral_head.obj"
@@ -43,12 +43,12 @@ for f in "$work"/shoot/plates/cam0/plate.0001.exr; do { printf '\0'; cat "$f"; }
 for f in "$work"/shoot/plates/cam0/plate.0001.png "$repo"/docs/img/rig/jaw_open.png; do
     { printf '\1'; cat "$f"; } > "$c/plate/$(basename "$f")"
 done
-for f in "$m"/plates/*; do
+for f in "$m"/plates/*.* "$m"/plates/support/*.png "$m"/plates/support/*.exr; do
     case "$f" in *.exr) p='\0' ;; *) p='\1' ;; esac
     { printf "$p"; cat "$f"; } > "$c/plate/$(basename "$f")"
 done
 cp "$work/flow.exr" "$c/flow_exr/"
-for f in "$m"/flow/*; do cp "$f" "$c/flow_exr/"; done
+for f in "$m"/flow/*.exr "$m"/flow/support/*.exr; do cp "$f" "$c/flow_exr/"; done
 if [ -f "${FACESOLVE_CACHE:-$HOME/.cache/facesolve}/models/manifest.json" ]; then
     cp "${FACESOLVE_CACHE:-$HOME/.cache/facesolve}/models/manifest.json" "$c/models_manifest/"
 fi

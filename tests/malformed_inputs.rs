@@ -465,3 +465,65 @@ fn model_manifests() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Copies the default cache's `rel` files into a temporary cache, the first one truncated.
+fn cache_with_truncated(rel: &[&str]) -> tempfile::TempDir {
+    let src = facesolve::networks::store::cache_root().unwrap();
+    let cache = common::tempdir();
+    for (i, r) in rel.iter().enumerate() {
+        let bytes = std::fs::read(src.join(r)).unwrap_or_else(|e| {
+            panic!(
+                "{}: {e}; run scripts/fetch-assets.sh",
+                src.join(r).display()
+            )
+        });
+        let to = cache.path().join(r);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        let keep = if i == 0 { bytes.len() / 2 } else { bytes.len() };
+        std::fs::write(&to, &bytes[..keep]).unwrap();
+    }
+    cache
+}
+
+/// A truncated model or mesh in the cache is caught by its SHA-256 and reported by name, with
+/// what to run; the command that needs it fails instead of loading it.
+#[test]
+fn truncated_cached_assets_are_reported_not_loaded() {
+    let models = [
+        "models/face_landmark.onnx",
+        "models/manifest.json",
+        "models/face_landmark_jvp.onnx",
+        "models/face_landmark.tflite",
+        "models/face_detection_short_range.onnx",
+        "models/face_detection_short_range_jvp.onnx",
+        "models/face_detection_short_range.tflite",
+    ];
+    let cache = cache_with_truncated(&models);
+    let r = run(&["models", "verify"], &[("FACESOLVE_CACHE", cache.path())]);
+    let mut failures = Vec::new();
+    let file = cache.path().join(models[0]);
+    check(&r, &file, "SHA-256", &mut failures);
+    assert!(r.stderr.contains("facesolve models fetch"), "{}", r.stderr);
+    let photo = corpus().join("plates/support/good.png");
+    let r = run(
+        &[
+            "landmarks",
+            &photo.to_string_lossy(),
+            "--out",
+            "{out}/l.json",
+        ],
+        &[("FACESOLVE_CACHE", cache.path())],
+    );
+    check(&r, &file, "SHA-256", &mut failures);
+
+    let mesh = cache_with_truncated(&["assets/canonical-face-model.obj"]);
+    let file = mesh.path().join("assets/canonical-face-model.obj");
+    for args in [
+        &["rig", "info"][..],
+        &["render", "--out", "{out}/render.png"][..],
+    ] {
+        let r = run(args, &[("FACESOLVE_CACHE", mesh.path())]);
+        check(&r, &file, "SHA-256", &mut failures);
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -67,6 +67,10 @@ pub struct AlbedoInfo {
     pub flipped_triangles: usize,
     pub warped_texels: usize,
     pub gain: f64,
+    /// SHA-256 of the cached texture EXR: a cached texture that does not match is rebuilt,
+    /// never loaded.
+    #[serde(default)]
+    pub texture_sha256: String,
 }
 
 /// The texture and where it is cached.
@@ -151,6 +155,7 @@ impl ActorAlbedo {
             p.with_extension(format!("tmp{}.{ext}", std::process::id()))
         };
         write_texture(&texture, &tmp(&exr))?;
+        info.texture_sha256 = store::sha256_file(&tmp(&exr)).map_err(albedo_err)?;
         let text = serde_json::to_string_pretty(&info).expect("info serialises");
         std::fs::write(tmp(&json), text).map_err(|e| SynthError::io(&json, e))?;
         std::fs::rename(tmp(&exr), &exr).map_err(|e| SynthError::io(&exr, e))?;
@@ -165,6 +170,15 @@ impl ActorAlbedo {
     fn read_cached(exr: &Path, json: &Path, key: &str) -> Option<Self> {
         let info: AlbedoInfo = serde_json::from_str(&std::fs::read_to_string(json).ok()?).ok()?;
         if info.inputs_sha256 != key {
+            return None;
+        }
+        let found = store::sha256_file(exr).ok()?;
+        if found != info.texture_sha256 {
+            tracing::warn!(
+                "{}: SHA-256 {found} is not the recorded {}; rebuilding the texture",
+                exr.display(),
+                info.texture_sha256
+            );
             return None;
         }
         let img = Plate::read(exr).ok()?.to_linear_f32();
@@ -275,6 +289,7 @@ fn build(store: &ModelStore, photo_path: &Path) -> Result<(Texture, AlbedoInfo),
         flipped_triangles: warp.flipped,
         warped_texels: warp.covered.iter().filter(|&&c| c).count(),
         gain,
+        texture_sha256: String::new(),
     };
     tracing::info!(
         "actor albedo: face score {:.2}, presence {:.3}, {} of {} triangles flipped in the photo",
@@ -631,6 +646,50 @@ fn paint_teeth(texels: &mut [[f64; 3]], size: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cached texture is loaded only when its SHA-256 is the recorded one: truncated or
+    /// altered, it is rebuilt (read_cached gives None), never loaded.
+    #[test]
+    fn cached_texture_is_verified_before_it_is_loaded() {
+        let dir = tempfile::tempdir().unwrap();
+        let (exr, json) = (dir.path().join("a.exr"), dir.path().join("a.json"));
+        let n = TEXTURE_SIZE as usize;
+        let texels = (0..n * n)
+            .map(|i| [(i % 7) as f64 * 0.125, 0.25, 0.5])
+            .collect();
+        let texture = Texture::new(TEXTURE_SIZE, TEXTURE_SIZE, texels).unwrap();
+        write_texture(&texture, &exr).unwrap();
+        let info = AlbedoInfo {
+            inputs_sha256: "k".into(),
+            inputs: Vec::new(),
+            size: TEXTURE_SIZE,
+            detection_score: 0.9,
+            facemesh_presence: 1.0,
+            flipped_triangles: 0,
+            warped_texels: 0,
+            gain: 1.0,
+            texture_sha256: store::sha256_file(&exr).unwrap(),
+        };
+        std::fs::write(&json, serde_json::to_string(&info).unwrap()).unwrap();
+        let cached = ActorAlbedo::read_cached(&exr, &json, "k").expect("a whole file loads");
+        assert_eq!(cached.texture.texels, texture.texels);
+        let bytes = std::fs::read(&exr).unwrap();
+        std::fs::write(&exr, &bytes[..bytes.len() - 1000]).unwrap();
+        assert!(
+            ActorAlbedo::read_cached(&exr, &json, "k").is_none(),
+            "truncated"
+        );
+        let mut flipped = bytes.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 1;
+        std::fs::write(&exr, &flipped).unwrap();
+        assert!(
+            ActorAlbedo::read_cached(&exr, &json, "k").is_none(),
+            "one bit changed"
+        );
+        std::fs::write(&exr, &bytes).unwrap();
+        assert!(ActorAlbedo::read_cached(&exr, &json, "k").is_some());
+    }
 
     /// A smooth colour field over the plane.
     fn field(p: [f64; 2]) -> [f64; 3] {

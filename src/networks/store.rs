@@ -542,8 +542,32 @@ impl ModelStore {
         let dir = self.root.join("linearized");
         fs::create_dir_all(&dir).map_err(io_err(&dir))?;
         let out = dir.join(format!("{}_jvp.onnx", &sha[..16]));
+        // Each linearised file has its SHA-256 beside it; a file that does not match (truncated,
+        // corrupted, or from before the sidecar existed) is made again, never loaded.
+        let sidecar = out.with_extension("onnx.sha256");
         if out.exists() {
-            return Ok(out);
+            let recorded = fs::read_to_string(&sidecar).unwrap_or_default();
+            let found = sha256_file(&out)?;
+            if recorded.trim() == found {
+                return Ok(out);
+            }
+            if !self.venv_python().exists() {
+                return Err(StoreError::Checksum {
+                    path: out,
+                    expected: if recorded.trim().is_empty() {
+                        "a recorded SHA-256 (none beside it)".into()
+                    } else {
+                        recorded.trim().to_string()
+                    },
+                    found,
+                    fix: FETCH,
+                });
+            }
+            tracing::warn!(
+                "{}: SHA-256 {found} does not match the recorded {}; linearising again",
+                out.display(),
+                recorded.trim()
+            );
         }
         if !self.venv_python().exists() {
             return Err(StoreError::Missing {
@@ -572,7 +596,11 @@ impl ModelStore {
             let _ = fs::remove_file(&tmp);
             return Err(e);
         }
+        let made = sha256_file(&tmp)?;
+        let tmp_sidecar = dir.join(format!("{}_jvp.{unique}.partial.sha256", &sha[..16]));
+        fs::write(&tmp_sidecar, format!("{made}\n")).map_err(io_err(&tmp_sidecar))?;
         fs::rename(&tmp, &out).map_err(io_err(&out))?;
+        fs::rename(&tmp_sidecar, &sidecar).map_err(io_err(&sidecar))?;
         Ok(out)
     }
 
@@ -694,6 +722,35 @@ mod tests {
         assert!(err.contains("facesolve models fetch"), "{err}");
         assert!(err.contains("face_landmark.onnx"), "{err}");
         assert!(store.verify().iter().all(|s| s.problem.is_some()));
+    }
+
+    #[test]
+    fn truncated_linearised_model_is_never_returned() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = ModelStore::at(dir.path());
+        let onnx = dir.path().join("model.onnx");
+        fs::write(&onnx, b"an onnx model").unwrap();
+        let sha = sha256_file(&onnx).unwrap();
+        let out = dir
+            .path()
+            .join(format!("linearized/{}_jvp.onnx", &sha[..16]));
+        fs::create_dir_all(out.parent().unwrap()).unwrap();
+        let body = b"a linearised model, whole".to_vec();
+        fs::write(&out, &body).unwrap();
+        let sidecar = out.with_extension("onnx.sha256");
+        fs::write(&sidecar, sha256_file(&out).unwrap()).unwrap();
+        assert_eq!(store.linearize(&onnx).unwrap(), out);
+        // Truncated: with no converter to make it again, an error naming the file.
+        fs::write(&out, &body[..10]).unwrap();
+        let err = store.linearize(&onnx).unwrap_err();
+        assert!(matches!(err, StoreError::Checksum { .. }), "{err}");
+        let shown = err.to_string();
+        assert!(shown.contains(&*out.to_string_lossy()), "{shown}");
+        assert!(shown.contains("facesolve models fetch"), "{shown}");
+        // No SHA-256 recorded beside it: not trusted either.
+        fs::write(&out, &body).unwrap();
+        fs::remove_file(&sidecar).unwrap();
+        assert!(store.linearize(&onnx).is_err());
     }
 
     #[test]
