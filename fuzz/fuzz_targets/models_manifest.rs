@@ -12,7 +12,11 @@ fuzz_target!(|data: &[u8]| {
     let store = ModelStore::at(scratch_dir());
     if store.manifest().is_ok() {
         for status in store.verify() {
-            assert!(status.problem.is_some(), "{:?} verified from a fuzzed manifest", status.id);
+            assert!(
+                status.problem.is_some(),
+                "{:?} verified from a fuzzed manifest",
+                status.id
+            );
         }
     }
 });

@@ -12,7 +12,11 @@ fuzz_target!(|data: &[u8]| {
     let Some((&pick, rest)) = data.split_first() else {
         return;
     };
-    let name = if pick % 2 == 0 { "plate.exr" } else { "plate.img" };
+    let name = if pick % 2 == 0 {
+        "plate.exr"
+    } else {
+        "plate.img"
+    };
     let path = scratch(name, rest);
     if let Ok(p) = Plate::read(&path) {
         let lin = p.to_linear_f32();
