@@ -205,6 +205,7 @@ fn check_sha256(path: &Path, expected: &str, fix: &'static str) -> Result<(), St
 
 /// What `manifest.json` records about one converted model.
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ManifestEntry {
     pub tflite_sha256: String,
     /// SHA-256 of the converter scripts that made the files: a changed converter re-converts.
@@ -217,6 +218,7 @@ pub struct ManifestEntry {
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     pub models: BTreeMap<String, ManifestEntry>,
 }
@@ -297,11 +299,40 @@ impl ModelStore {
                 fix: FETCH,
             });
         }
-        let text = fs::read_to_string(&path).map_err(io_err(&path))?;
-        serde_json::from_str(&text).map_err(|e| StoreError::Manifest {
-            path,
-            detail: e.to_string(),
-        })
+        let text = crate::calib::read_text(&path).map_err(io_err(&path))?;
+        let bad = |detail: String| StoreError::Manifest {
+            path: path.clone(),
+            detail,
+        };
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        for (name, e) in &m.models {
+            if !ModelId::ALL.iter().any(|id| id.stem() == name) {
+                let known: Vec<&str> = ModelId::ALL.iter().map(|id| id.stem()).collect();
+                return Err(bad(format!(
+                    "unknown model '{name}' (known: {}); run `{FETCH}`",
+                    known.join(", ")
+                )));
+            }
+            let hashes = [
+                ("tflite_sha256", &e.tflite_sha256),
+                ("onnx_sha256", &e.onnx_sha256),
+                ("jvp_sha256", &e.jvp_sha256),
+            ];
+            for (key, h) in hashes {
+                if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit()) {
+                    return Err(bad(format!(
+                        "models.{name}.{key}: expected 64 hexadecimal digits, got '{h}'; run \
+                         `{FETCH}`"
+                    )));
+                }
+            }
+            if !e.conversion_max_rel_error.is_finite() {
+                return Err(bad(format!(
+                    "models.{name}.conversion_max_rel_error is not finite; run `{FETCH}`"
+                )));
+            }
+        }
+        Ok(m)
     }
 
     /// The converted files of a model, checked against the manifest's SHA-256 (a few ms).
@@ -312,6 +343,12 @@ impl ModelStore {
             jvp: self.jvp_path(id),
             reference_dir: self.reference_dir(id),
         };
+        // A manifest that is there but broken is the problem to report, missing files or not.
+        let manifest = if self.manifest_path().exists() {
+            Some(self.manifest()?)
+        } else {
+            None
+        };
         for p in [&files.onnx, &files.jvp] {
             if !p.exists() {
                 return Err(StoreError::Missing {
@@ -321,7 +358,10 @@ impl ModelStore {
                 });
             }
         }
-        let manifest = self.manifest()?;
+        let manifest = match manifest {
+            Some(m) => m,
+            None => self.manifest()?,
+        };
         let entry = manifest
             .models
             .get(id.stem())
@@ -502,8 +542,32 @@ impl ModelStore {
         let dir = self.root.join("linearized");
         fs::create_dir_all(&dir).map_err(io_err(&dir))?;
         let out = dir.join(format!("{}_jvp.onnx", &sha[..16]));
+        // Each linearised file has its SHA-256 beside it; a file that does not match (truncated,
+        // corrupted, or from before the sidecar existed) is made again, never loaded.
+        let sidecar = out.with_extension("onnx.sha256");
         if out.exists() {
-            return Ok(out);
+            let recorded = fs::read_to_string(&sidecar).unwrap_or_default();
+            let found = sha256_file(&out)?;
+            if recorded.trim() == found {
+                return Ok(out);
+            }
+            if !self.venv_python().exists() {
+                return Err(StoreError::Checksum {
+                    path: out,
+                    expected: if recorded.trim().is_empty() {
+                        "a recorded SHA-256 (none beside it)".into()
+                    } else {
+                        recorded.trim().to_string()
+                    },
+                    found,
+                    fix: FETCH,
+                });
+            }
+            tracing::warn!(
+                "{}: SHA-256 {found} does not match the recorded {}; linearising again",
+                out.display(),
+                recorded.trim()
+            );
         }
         if !self.venv_python().exists() {
             return Err(StoreError::Missing {
@@ -532,7 +596,11 @@ impl ModelStore {
             let _ = fs::remove_file(&tmp);
             return Err(e);
         }
+        let made = sha256_file(&tmp)?;
+        let tmp_sidecar = dir.join(format!("{}_jvp.{unique}.partial.sha256", &sha[..16]));
+        fs::write(&tmp_sidecar, format!("{made}\n")).map_err(io_err(&tmp_sidecar))?;
         fs::rename(&tmp, &out).map_err(io_err(&out))?;
+        fs::rename(&tmp_sidecar, &sidecar).map_err(io_err(&sidecar))?;
         Ok(out)
     }
 
@@ -654,6 +722,35 @@ mod tests {
         assert!(err.contains("facesolve models fetch"), "{err}");
         assert!(err.contains("face_landmark.onnx"), "{err}");
         assert!(store.verify().iter().all(|s| s.problem.is_some()));
+    }
+
+    #[test]
+    fn truncated_linearised_model_is_never_returned() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = ModelStore::at(dir.path());
+        let onnx = dir.path().join("model.onnx");
+        fs::write(&onnx, b"an onnx model").unwrap();
+        let sha = sha256_file(&onnx).unwrap();
+        let out = dir
+            .path()
+            .join(format!("linearized/{}_jvp.onnx", &sha[..16]));
+        fs::create_dir_all(out.parent().unwrap()).unwrap();
+        let body = b"a linearised model, whole".to_vec();
+        fs::write(&out, &body).unwrap();
+        let sidecar = out.with_extension("onnx.sha256");
+        fs::write(&sidecar, sha256_file(&out).unwrap()).unwrap();
+        assert_eq!(store.linearize(&onnx).unwrap(), out);
+        // Truncated: with no converter to make it again, an error naming the file.
+        fs::write(&out, &body[..10]).unwrap();
+        let err = store.linearize(&onnx).unwrap_err();
+        assert!(matches!(err, StoreError::Checksum { .. }), "{err}");
+        let shown = err.to_string();
+        assert!(shown.contains(&*out.to_string_lossy()), "{shown}");
+        assert!(shown.contains("facesolve models fetch"), "{shown}");
+        // No SHA-256 recorded beside it: not trusted either.
+        fs::write(&out, &body).unwrap();
+        fs::remove_file(&sidecar).unwrap();
+        assert!(store.linearize(&onnx).is_err());
     }
 
     #[test]

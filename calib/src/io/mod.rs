@@ -1,5 +1,5 @@
 //! Reading and writing camera files: mrcal `.cameramodel` (a Python-literal dict) and OpenCV
-//! `cv::FileStorage` camera files (YAML or JSON). Every error names the file, the line and what
+//! `cv::FileStorage` camera files (YAML, JSON or XML). Every error names the file, the line and what
 //! was expected (`CalibError::Parse`); nothing here panics on bad input.
 
 pub mod cameramodel;
@@ -78,30 +78,70 @@ pub enum CameraFileFormat {
     MrcalCameramodel,
     OpenCvYaml,
     OpenCvJson,
+    OpenCvXml,
 }
 
 /// Reads a camera file of any supported format, deciding by content: `%YAML` (or a YAML
-/// `key:` line) is OpenCV FileStorage YAML; a `{` dict with `camera_matrix` is FileStorage
-/// JSON; any other dict is an mrcal `.cameramodel`.
+/// `key:` line) is OpenCV FileStorage YAML; `<` is FileStorage XML; a `{` dict with
+/// `camera_matrix` is FileStorage JSON; any other dict is an mrcal `.cameramodel`.
 pub fn read_camera_file(path: &Path) -> Result<CameraModel, CalibError> {
     let bytes = std::fs::read(path).map_err(|source| CalibError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let text = std::str::from_utf8(&bytes).map_err(|e| {
-        let line = 1 + bytes[..e.valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count();
+    let text = decode_text(bytes).map_err(|message| {
+        let line = message
+            .split_once("at line ")
+            .and_then(|(_, r)| r.split(',').next()?.parse().ok())
+            .unwrap_or(1);
         CalibError::Parse {
             path: path.to_path_buf(),
             line,
-            message: "file is not UTF-8 text: expected an mrcal .cameramodel or an OpenCV \
-                      FileStorage YAML/JSON camera file"
-                .into(),
+            message: format!(
+                "file is {message}; expected an mrcal .cameramodel or an OpenCV FileStorage \
+                 YAML/JSON/XML camera file"
+            ),
         }
     })?;
+    let text = text.as_str();
     parse_camera_str(text, path).map(|(cam, _)| cam)
+}
+
+/// Reads a text file that must be UTF-8 (an optional byte-order mark is dropped). A file that is
+/// not is an `InvalidData` error that says what it is instead (UTF-16, or where the first
+/// invalid byte is), for every facesolve reader of text files.
+pub fn read_text(path: &Path) -> std::io::Result<String> {
+    let bytes = std::fs::read(path)?;
+    decode_text(bytes).map_err(|m| std::io::Error::new(std::io::ErrorKind::InvalidData, m))
+}
+
+/// The UTF-8 text of `bytes`, or what is wrong with it (see [`read_text`]).
+pub fn decode_text(bytes: Vec<u8>) -> Result<String, String> {
+    if bytes.starts_with(&[0xff, 0xfe]) || bytes.starts_with(&[0xfe, 0xff]) {
+        return Err(
+            "not UTF-8 text: it starts with a UTF-16 byte-order mark; save it as UTF-8".into(),
+        );
+    }
+    match String::from_utf8(bytes) {
+        Ok(s) => Ok(match s.strip_prefix('\u{feff}') {
+            Some(rest) => rest.to_string(),
+            None => s,
+        }),
+        Err(e) => {
+            let b = e.as_bytes();
+            let at = e.utf8_error().valid_up_to();
+            let line = 1 + b[..at].iter().filter(|&&c| c == b'\n').count();
+            let column = 1 + at
+                - b[..at]
+                    .iter()
+                    .rposition(|&c| c == b'\n')
+                    .map_or(0, |i| i + 1);
+            Err(format!(
+                "not UTF-8 text: byte 0x{:02x} at line {line}, column {column}; save it as UTF-8",
+                b[at]
+            ))
+        }
+    }
 }
 
 /// Parses camera-file text of any supported format (see [`read_camera_file`]); `path` only names
@@ -117,6 +157,9 @@ pub fn parse_camera_str(
     let first = first_significant(text);
     if first.starts_with('%') || (!first.starts_with('{') && looks_like_yaml(first)) {
         return opencv::parse_yaml(&ctx, text).map(|c| (c, CameraFileFormat::OpenCvYaml));
+    }
+    if first.starts_with('<') {
+        return opencv::parse_xml(&ctx, text).map(|c| (c, CameraFileFormat::OpenCvXml));
     }
     let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
     if root.get("camera_matrix").is_some() {
@@ -136,13 +179,16 @@ pub fn parse_cameramodel_str(text: &str, path: &Path) -> Result<CameraModel, Cal
     cameramodel::from_node(&ctx, &root)
 }
 
-/// Parses the text of an OpenCV FileStorage camera file, YAML or JSON.
+/// Parses the text of an OpenCV FileStorage camera file, YAML, JSON or XML.
 pub fn parse_opencv_str(text: &str, path: &Path) -> Result<CameraModel, CalibError> {
     let text = strip_bom(text);
     let ctx = Ctx {
         path: path.to_path_buf(),
     };
-    if first_significant(text).starts_with('{') {
+    let first = first_significant(text);
+    if first.starts_with('<') {
+        opencv::parse_xml(&ctx, text)
+    } else if first.starts_with('{') {
         let root = literal::parse(text).map_err(|e| ctx.at(e.line, e.message))?;
         opencv::from_node(&ctx, &root)
     } else {
