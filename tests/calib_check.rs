@@ -7,30 +7,12 @@
 
 mod common;
 
+use common::{fails, ok};
+
 use std::path::{Path, PathBuf};
-use std::process::Output;
 use std::sync::OnceLock;
 
 use serde_json::Value;
-
-fn facesolve(args: &[&str]) -> Output {
-    common::output(args)
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = facesolve(args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "facesolve {args:?} failed:\n{stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails(args: &[&str]) -> String {
-    let out = facesolve(args);
-    assert!(!out.status.success(), "facesolve {args:?} should fail");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
 
 const FRAMES: u32 = 12;
 const KNOCK_FRAME: i64 = 7;

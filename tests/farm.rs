@@ -7,23 +7,12 @@
 
 mod common;
 
+use common::{fails, ok};
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::Value;
-
-fn ok(args: &[&str]) -> String {
-    let (success, stdout, stderr) = common::facesolve(args);
-    assert!(success, "facesolve {args:?} failed:\n{stderr}");
-    stdout
-}
-
-fn fails(args: &[&str]) -> String {
-    let (success, _, stderr) = common::facesolve(args);
-    assert!(!success, "facesolve {args:?} should fail");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
 
 fn shoot(dir: &Path) -> String {
     let out = dir.join("shoot");

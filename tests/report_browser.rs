@@ -8,35 +8,21 @@
 //! `facesolve synth` needs `facesolve-synth` built beside `facesolve` (`cargo test --workspace`
 //! builds it; alone: `cargo build -p facesolve-synthetic`).
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::{Value, json};
 
+use common::{facesolve, ok};
+
 const RIG: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/cameras/examples/stereo-witness"
 );
 const MAX_PAGE_BYTES: u64 = 5_000_000;
-
-fn facesolve(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facesolve"))
-        .args(args)
-        .output()
-        .expect("run facesolve");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn ok(args: &[&str]) -> String {
-    let (ok, stdout, stderr) = facesolve(args);
-    assert!(ok, "facesolve {args:?} failed:\n{stderr}");
-    stdout
-}
 
 fn chromium() -> PathBuf {
     let found = std::env::var_os("PATH").and_then(|paths| {

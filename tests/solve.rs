@@ -4,31 +4,13 @@
 
 mod common;
 
+use common::{fails, ok};
+
 use std::path::{Path, PathBuf};
-use std::process::Output;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-
-fn facesolve(args: &[&str]) -> Output {
-    common::output(args)
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = facesolve(args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "facesolve {args:?} failed:\n{stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails(args: &[&str]) -> String {
-    let out = facesolve(args);
-    assert!(!out.status.success(), "facesolve {args:?} should fail");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
 
 const FRAMES: u32 = 5;
 
@@ -165,7 +147,6 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
     assert_eq!(
         stages,
         [
-            "rigid",
             "jaw_open",
             "stereo_4",
             "stereo_2",
@@ -176,7 +157,7 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
             "photometric_1",
             "expression"
         ],
-        "frame 4 is warm, seen by two cameras, with a fitted appearance"
+        "frame 4 is warm (no landmark stage on the head: two cameras see it), with a fitted appearance"
     );
     let weights = std::fs::read_to_string(run.join("weights.csv")).unwrap();
     assert!(weights.starts_with("frame,jaw_rx") && weights.contains("smile_L"));

@@ -107,6 +107,25 @@ pub struct Shoot {
 }
 
 impl ShootManifest {
+    /// The manifest's camera names, or those of `requested` in its order without repeats;
+    /// the error names a camera the manifest does not have and lists the ones it has.
+    pub fn select_cameras(&self, requested: Option<&[String]>) -> Result<Vec<String>, String> {
+        let all: Vec<String> = self.camera.iter().map(|c| c.name.clone()).collect();
+        let Some(list) = requested else {
+            return Ok(all);
+        };
+        let mut names: Vec<String> = Vec::with_capacity(list.len());
+        for n in list {
+            if !all.contains(n) {
+                return Err(format!("names no camera '{n}' (it has {})", all.join(", ")));
+            }
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+        Ok(names)
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a manifest serialises to TOML")
     }
@@ -223,6 +242,22 @@ impl Shoot {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn camera_selection_keeps_order_drops_repeats_and_names_unknown_cameras() {
+        let shoot = ShootManifest::parse(GOOD, Path::new("shoot.toml")).unwrap();
+        let names: Vec<String> = shoot.camera.iter().map(|c| c.name.clone()).collect();
+        assert_eq!(shoot.select_cameras(None).unwrap(), names);
+        let first = names[0].clone();
+        let picked = shoot
+            .select_cameras(Some(&[first.clone(), first.clone()]))
+            .unwrap();
+        assert_eq!(picked, vec![first]);
+        let err = shoot
+            .select_cameras(Some(&["nope".to_string()]))
+            .unwrap_err();
+        assert!(err.contains("'nope'") && err.contains(&names[0]), "{err}");
+    }
 
     const GOOD: &str = r#"
 [shoot]

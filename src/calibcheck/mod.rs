@@ -73,28 +73,10 @@ fn invalid(path: &Path, message: String) -> PipelineError {
 /// The cameras and the frame range of a request, checked against the manifest.
 fn select(shoot: &Shoot, request: &CheckRequest) -> Result<(Vec<String>, i64, i64), PipelineError> {
     let manifest = &request.shoot;
-    let all: Vec<String> = shoot
+    let names = shoot
         .manifest
-        .camera
-        .iter()
-        .map(|c| c.name.clone())
-        .collect();
-    let names = match &request.cameras {
-        None => all.clone(),
-        Some(list) => {
-            for n in list {
-                if !all.contains(n) {
-                    return Err(invalid(
-                        manifest,
-                        format!("names no camera '{n}' (it has {})", all.join(", ")),
-                    ));
-                }
-            }
-            let mut l = list.clone();
-            l.dedup();
-            l
-        }
-    };
+        .select_cameras(request.cameras.as_deref())
+        .map_err(|m| invalid(manifest, m))?;
     if names.len() < 2 {
         return Err(invalid(
             manifest,

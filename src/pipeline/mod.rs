@@ -257,26 +257,13 @@ pub struct OpenRun {
 pub fn open_run(request: &SolveRequest) -> Result<OpenRun, PipelineError> {
     let shoot = Shoot::read(&request.shoot).map_err(|e| PipelineError::Invalid(e.to_string()))?;
     let manifest_path = request.shoot.clone();
-    let all: Vec<String> = shoot
+    let names = shoot
         .manifest
-        .camera
-        .iter()
-        .map(|c| c.name.clone())
-        .collect();
-    let names = match &request.cameras {
-        None => all.clone(),
-        Some(list) => {
-            for n in list {
-                if !all.contains(n) {
-                    return Err(PipelineError::File {
-                        path: manifest_path,
-                        message: format!("names no camera '{n}' (it has {})", all.join(", ")),
-                    });
-                }
-            }
-            list.clone()
-        }
-    };
+        .select_cameras(request.cameras.as_deref())
+        .map_err(|message| PipelineError::File {
+            path: manifest_path.clone(),
+            message,
+        })?;
     if names.is_empty() {
         return Err(PipelineError::Invalid("no cameras selected".into()));
     }
@@ -930,17 +917,26 @@ fn solve_frame(
         Some(p) if !ctx.settings.cold_every_frame => {
             // The previous frame's expression, and its head pose or the PnP pose, whichever
             // fits this frame's landmarks better (a fast turn moves the head farther between
-            // frames than the rigid stage can follow).
+            // frames than the rigid stage can follow). With stereo the previous pose is kept
+            // unless the PnP pose fits the landmarks with half its residual or less (a quarter
+            // of the cost): the PnP pose carries the landmarks' bias, the previous pose the
+            // stereo stages' result, so the PnP start is for when the head has moved away.
+            let stereo = views.len() >= 2 && ctx.settings.stages.stereo;
             let mut start = p.clone();
             if let Some(fit) = &pnp {
                 let mut alt = p.clone();
                 alt.pose = fit.pose;
-                let rigid = &stages::warm_schedule()[0];
-                if ctx.solver.cost(&views, &alt, rigid)? < ctx.solver.cost(&views, &start, rigid)? {
+                let rigid = stages::warm_rigid_stage();
+                let (alt_cost, kept_cost) = (
+                    ctx.solver.cost(&views, &alt, &rigid)?,
+                    ctx.solver.cost(&views, &start, &rigid)?,
+                );
+                let margin = if stereo { 0.25 } else { 1.0 };
+                if alt_cost < margin * kept_cost {
                     start = alt;
                 }
             }
-            (start, stages::warm_schedule(), "warm")
+            (start, stages::warm_schedule(stereo), "warm")
         }
         _ => {
             let mut p = ctx.default_start();

@@ -245,7 +245,7 @@ pub fn stereo_stages() -> Vec<Stage> {
         .map(|spacing| Stage {
             stereo_weight: 1.0,
             stereo_spacing_px: spacing,
-            landmark_scale: 0.1,
+            landmark_scale: 0.3,
             ..stage(
                 &format!("stereo_{spacing}"),
                 &[Rotation, Translation, JawOpen],
@@ -282,25 +282,31 @@ pub fn photometric_stages() -> Vec<Stage> {
         .collect()
 }
 
-/// From the previous frame's result.
-pub fn warm_schedule() -> Vec<Stage> {
-    vec![
-        stage("rigid", &[Rotation, Translation], 0.0, 1.0, 0.5, false, 6),
-        stage(
-            "jaw_open",
-            &[Rotation, Translation, JawOpen],
-            1.0,
-            4.0,
-            0.5,
-            false,
-            4,
-        ),
-    ]
-    .into_iter()
-    .chain(stereo_stages())
-    .chain(photometric_stages())
-    .chain([expression_stage()])
-    .collect()
+/// From the previous frame's result. Where two cameras see the frame (`stereo`), the head
+/// stays where the previous frame's stereo stages put it until this frame's stereo stages move
+/// it: a landmark stage on the head first would take it to the landmarks' bias (degrees on the
+/// demo actor, docs/accuracy.md) and the stereo stages would have to bring it back, which they
+/// do only partly in their iterations. The jaw opening alone is fitted to the landmarks then.
+pub fn warm_schedule(stereo: bool) -> Vec<Stage> {
+    let head_and_jaw: &[StageBlock] = if stereo {
+        &[JawOpen]
+    } else {
+        &[Rotation, Translation, JawOpen]
+    };
+    let rigid = (!stereo).then(warm_rigid_stage);
+    rigid
+        .into_iter()
+        .chain([stage("jaw_open", head_and_jaw, 1.0, 4.0, 0.5, false, 4)])
+        .chain(stereo_stages())
+        .chain(photometric_stages())
+        .chain([expression_stage()])
+        .collect()
+}
+
+/// The warm start's rigid stage on the landmarks (also what decides between the previous
+/// frame's pose and the PnP pose as a start).
+pub fn warm_rigid_stage() -> Stage {
+    stage("rigid", &[Rotation, Translation], 0.0, 1.0, 0.5, false, 6)
 }
 
 fn expression_stage() -> Stage {

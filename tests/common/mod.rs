@@ -32,6 +32,21 @@ pub fn facesolve(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// Runs `facesolve ARGS`, which must succeed; its stdout.
+pub fn ok(args: &[&str]) -> String {
+    let (success, stdout, stderr) = facesolve(args);
+    assert!(success, "facesolve {args:?} failed:\n{stderr}");
+    stdout
+}
+
+/// Runs `facesolve ARGS`, which must fail without a panic; its stderr.
+pub fn fails(args: &[&str]) -> String {
+    let (success, _, stderr) = facesolve(args);
+    assert!(!success, "facesolve {args:?} should fail");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
 /// A fresh temporary directory, removed with everything in it when the guard drops.
 pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("a temporary directory")
