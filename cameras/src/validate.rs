@@ -3,6 +3,9 @@
 //! the intrinsics imply, as `mrcal.projection_diff` does), and a stereo pair's geometry with a
 //! rectification and epipolar check. The numbers only: heat maps of these grids are drawn by the
 //! report's plotting path (`facesolve::report::heatmap`), with the colour map [`viridis`].
+//!
+//! Over 700 lines because its unit tests live here (they use the private grid helpers); the
+//! checks themselves are about 630 lines.
 
 use facesolve_calib::{CameraModel, RigidTransform};
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};

@@ -214,7 +214,7 @@ const CHEEK_VERTEX: usize = 50;
 
 /// A smooth per-vertex offset field (a few millimetres), so the plate actor is not the solver's
 /// rig: the solver must not be tested on its own model (no inverse crime).
-fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
+pub fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
     use rand::RngExt;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1D_E417);
     let waves: Vec<(Vector3<f64>, Vector3<f64>, f64)> = (0..6)

@@ -7,6 +7,7 @@
 //!   the epipolar distance;
 //! - [`changepoint`]: the change point of a per-frame series;
 //! - [`correction`]: a moved camera's 6-DOF update with the others held;
+//! - [`result`]: the settings, the input and the per-camera, per-pair result;
 //! - [`analysis`]: the check on landmark observations in memory;
 //! - [`output`]: `check.json`, `check.md` and the corrected `.cameramodel` files;
 //! - [`plots`]: the residual series and the residual vectors.
@@ -20,6 +21,7 @@ pub mod correction;
 pub mod geometry;
 pub mod output;
 pub mod plots;
+pub mod result;
 pub mod stats;
 
 use std::path::{Path, PathBuf};

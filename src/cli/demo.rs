@@ -14,7 +14,7 @@ use facesolve_cameras::validate::DiffOptions;
 
 use std::io::Write;
 
-use super::calib::{self, say};
+use super::calib;
 
 #[derive(clap::Args)]
 pub struct DemoArgs {

@@ -1,5 +1,12 @@
 //! The `facesolve` command line: one file per subcommand.
 
+/// `println!` that returns an error instead of panicking when stdout is closed (`| head`).
+macro_rules! say {
+    ($($t:tt)*) => {
+        writeln!(std::io::stdout(), $($t)*)?
+    };
+}
+
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -29,7 +36,8 @@ pub enum Command {
     Rig(rig::RigCommand),
     /// Dense optical flow between two images (OpenCV DIS).
     Flow(flow::FlowArgs),
-    /// Run the main job on the embedded default (for now: validate the example stereo rig).
+    /// The main job on the embedded default: synthesise a stereo shoot, solve it, report the
+    /// errors, and validate the example stereo rig's calibration.
     Demo(demo::DemoArgs),
     /// Fetch, list and verify the pinned pretrained networks.
     #[command(subcommand)]

@@ -6,6 +6,8 @@
 //! - [`encode`]: how linear-light images (plates, renders) become network pixel values, with the
 //!   derivative that carries render tangents along.
 //! - [`weights`]: per-landmark weights (interior landmarks over the mask's rim).
+//! - [`blocks`]: what every block shares: the rig's shading ([`Appearance`]), the solver
+//!   parameter blocks a block holds ([`RigBlocks`]), the robust map of a residual vector.
 //! - [`prior`]: quadratic priors and L2 regularisers on parameter blocks.
 //! - [`landmark`]: [`LandmarkBlock`], one residual block per (camera, frame):
 //!   `r = N(F(p)) - N(F*)` in plate pixels, Jacobian by the network's JVP of the render's
@@ -13,6 +15,9 @@
 //! - [`photometric`]: [`PhotometricBlock`], `r = (F(p) - I) / sigma` per pixel over a window
 //!   around the face, with the fitted appearance: the refinement once the render looks like
 //!   the plate.
+//! - [`stereo`]: [`StereoBlock`], per frame seen by two cameras: one plate's colour minus the
+//!   other's at points of the rig's surface, `(I_a(pi_a(X)) - I_b(pi_b(X))) / sigma`, which
+//!   needs no texture.
 //!
 //! Units, sign and weights: docs/conventions.md, section "Landmark residuals". Measurements:
 //! docs/energies.md.
@@ -66,6 +71,7 @@
 //! }
 //! ```
 
+pub mod blocks;
 pub mod encode;
 pub mod landmark;
 pub mod observation;
@@ -74,10 +80,8 @@ pub mod prior;
 pub mod stereo;
 pub mod weights;
 
-pub use landmark::{
-    Appearance, EvalTimes, LandmarkBlock, LandmarkBlockEval, RenderPath, RigBlock, RigBlocks,
-    SharedNetwork,
-};
+pub use blocks::{Appearance, EvalTimes, RigBlock, RigBlocks};
+pub use landmark::{LandmarkBlock, LandmarkBlockEval, RenderPath, SharedNetwork};
 pub use observation::{
     CropJitter, ObserveOptions, PlateObservation, observe_plate, observe_plate_linear,
 };

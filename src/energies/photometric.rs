@@ -23,9 +23,7 @@ use facesolve_calib::PinholeCamera;
 use facesolve_cameras::LinearImage;
 
 use super::EnergyError;
-use super::landmark::{
-    Appearance, EvalTimes, RigBlocks, check_blocks, resample_window, robust_map,
-};
+use super::blocks::{Appearance, EvalTimes, RigBlocks, check_blocks, resample_window, robust_map};
 use crate::networks::crop::FaceCrop;
 use crate::render::{
     Background, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages, crop_camera,

@@ -25,6 +25,9 @@
 //! point's barycentric weights) -> pixel (the pinhole's projection Jacobian) -> colour (the
 //! gradient of the bilinear interpolant of the blurred plate), so it is exact for the residual
 //! as computed.
+//!
+//! Over 700 lines because its unit tests (the Jacobian against central differences, a rigid solve
+//! on a rendered pair) live here and use the private helpers; the block is about 560 lines.
 
 use std::sync::Arc;
 
@@ -33,7 +36,7 @@ use facesolve_cameras::LinearImage;
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
 use super::EnergyError;
-use super::landmark::{Appearance, RigBlocks, check_blocks, robust_map};
+use super::blocks::{Appearance, RigBlocks, check_blocks, robust_map};
 use crate::render::{Background, MeshTopology, Renderer, Scene};
 use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};

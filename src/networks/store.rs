@@ -10,6 +10,9 @@
 //! - `assets/astronaut.png`: the tests' real image (scripts/fetch-assets.sh).
 //!
 //! Only the ordinary `pip` client talks to a registry (PyPI); nothing comes from anywhere else.
+//!
+//! Over 700 lines because its unit tests (fake caches with truncated and altered files) live
+//! here; the store is about 700 lines.
 
 use std::collections::BTreeMap;
 use std::fs;

@@ -3,6 +3,8 @@
 //! checks (baseline, rectification, epipolar consistency), and the projection difference
 //! against a reference calibration, as `report.json` and one self-contained `report.html`.
 //! The checks are `facesolve_cameras::validate`'s; this module only gathers and presents them.
+//!
+//! Over 700 lines because its unit tests live here; the module is about 650 lines.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

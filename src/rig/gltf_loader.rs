@@ -4,6 +4,9 @@
 //! face. glTF is in metres, +y up, front +z: the rig frame (docs/conventions.md, section "Rig").
 //! The rest pose is what the file's skin gives at its nodes' transforms; the jaw pivot is the jaw
 //! joint's rest-pose origin, and the jaw moves about rig-frame axes, not the joint's own axes.
+//!
+//! Over 700 lines because its unit tests (glTF files assembled in memory, one per way a file can
+//! be wrong) live here and use the private helpers; the loader itself is about 550 lines.
 
 use std::path::Path;
 

@@ -9,6 +9,10 @@
 //! a channel group that ends inside a vector runs a separate instantiation that loads and stores
 //! through lane masks, so the full groups pay nothing for it. Gates share the AVX-512 format (one
 //! `u16` of sign bits per pixel and 16 channels), so the dispatch and tests treat both alike.
+//!
+//! Over 700 lines because it is one instruction set's kernels, kept together (as `avx512.rs` is)
+//! so the two can be read side by side; their tests are in `kernels::tests`, against the f64
+//! reference.
 
 use std::arch::x86_64::*;
 
