@@ -6,7 +6,8 @@ use crate::networks::landmarks::FACEMESH_POINTS;
 
 /// MediaPipe's FaceMesh face oval (the mask's silhouette, forehead to chin and back), landmark
 /// indices. On a mask-only rig without hair, ears or neck these rim and jaw-contour landmarks are
-/// the least trustworthy (/work/shared/FACTS.md, "FaceMesh on renders").
+/// the least trustworthy on renders (a judgement: no measurement of it is recorded in the
+/// repository).
 pub const FACEMESH_FACE_OVAL: [usize; 36] = [
     10, 338, 297, 332, 284, 251, 389, 356, 454, 323, 361, 288, 397, 365, 379, 378, 400, 377, 152,
     148, 176, 149, 150, 136, 172, 58, 132, 93, 234, 127, 162, 21, 54, 103, 67, 109,
