@@ -10,10 +10,10 @@
 //! fitted two ways: point to point (what a correspondence-based fit such as landmarks sees) and
 //! point to plane (what a surface fit such as the stereo block sees: a slide along the skin is
 //! free). Prints the rotation's size and its components in the rig frame (x: pitch, y: yaw, z:
-//! roll), degrees, and the translation, millimetres.
+//! roll), degrees, and the translation, millimetres. `identity_offsets` removes the field's rigid
+//! part over the whole skin, so what is printed is what one view's skin still sees of it.
 
-use facesolve::rig::Surface;
-use facesolve_synthetic::{actor, identity_offsets};
+use facesolve_synthetic::{actor, identity_offsets, skin_vertices};
 use nalgebra::{Matrix6, Vector3, Vector6};
 
 fn main() -> anyhow::Result<()> {
@@ -29,12 +29,8 @@ fn main() -> anyhow::Result<()> {
     let x = rig.neutral();
     let normals = vertex_normals(x, rig.triangles());
     let mut skin = vec![false; x.len()];
-    for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
-        for t in &rig.triangles()[part.triangles.clone()] {
-            for &v in t {
-                skin[v as usize] = true;
-            }
-        }
+    for i in skin_vertices(&rig) {
+        skin[i] = true;
     }
     println!("seed  yaw  | point-to-point: |w| (x, y, z) deg, |t| mm | point-to-plane: same");
     for seed in seeds {

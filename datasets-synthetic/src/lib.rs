@@ -24,11 +24,11 @@ use std::path::{Path, PathBuf};
 
 use facesolve::mesh::TriangleMesh;
 use facesolve::render::{Albedo, MeshTopology, Render, RenderOptions, Renderer, RgbImage, Scene};
-use facesolve::rig::{Pose, Rig, RigParams};
+use facesolve::rig::{Pose, Rig, RigParams, Surface};
 use facesolve_calib::RigidTransform;
 use facesolve_cameras::shoot::{CameraEntry, MatchmoveInfo, RigInfo, ShootInfo};
 use facesolve_cameras::{ColorEncoding, LinearImage, Plate, SampleType, ShootManifest};
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix6, Vector2, Vector3, Vector6};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -214,6 +214,11 @@ const CHEEK_VERTEX: usize = 50;
 
 /// A smooth per-vertex offset field (a few millimetres), so the plate actor is not the solver's
 /// rig: the solver must not be tested on its own model (no inverse crime).
+///
+/// The field is a change of shape, not of pose: its least-squares rigid part over the skin is
+/// removed. Otherwise the waves carry a net turn of up to about 1.5 degrees (seed 3; measured by
+/// `examples/identity_floor.rs`), the skin's best-fitting pose is that far from the pose
+/// `matchmove.json` records, and no solve could be judged below it.
 pub fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
     use rand::RngExt;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1D_E417);
@@ -225,7 +230,8 @@ pub fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
             (k, a, u() * std::f64::consts::PI)
         })
         .collect();
-    rig.neutral()
+    let x = rig.neutral();
+    let mut offsets: Vec<Vector3<f64>> = x
         .iter()
         .map(|p| {
             waves
@@ -233,7 +239,57 @@ pub fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
                 .map(|(k, a, ph)| a * (k.dot(p) + ph).sin())
                 .sum()
         })
-        .collect()
+        .collect();
+    let skin = skin_vertices(rig);
+    let (w, t) = rigid_part(x, &offsets, &skin);
+    for (d, p) in offsets.iter_mut().zip(x) {
+        *d -= w.cross(p) + t;
+    }
+    offsets
+}
+
+/// The vertices of the rig's skin parts (every vertex if it has none).
+pub fn skin_vertices(rig: &Rig) -> Vec<usize> {
+    let mut skin = vec![false; rig.neutral().len()];
+    for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
+        for t in &rig.triangles()[part.triangles.clone()] {
+            for &v in t {
+                skin[v as usize] = true;
+            }
+        }
+    }
+    if !skin.contains(&true) {
+        return (0..skin.len()).collect();
+    }
+    (0..skin.len()).filter(|&i| skin[i]).collect()
+}
+
+/// The small rigid motion `x -> x + w x x + t` closest, in least squares over `used`, to the
+/// displacement field `d` at the points `x` (the linearised motion: a turn of 1.5 degrees differs
+/// from it by its second-order term, under 40 micrometres across a face).
+pub fn rigid_part(
+    x: &[Vector3<f64>],
+    d: &[Vector3<f64>],
+    used: &[usize],
+) -> (Vector3<f64>, Vector3<f64>) {
+    let mut ata = Matrix6::zeros();
+    let mut atb = Vector6::zeros();
+    for &i in used {
+        for axis in 0..3 {
+            let e = Vector3::ith(axis, 1.0);
+            // (w x x) . e = w . (x x e)
+            let xe = x[i].cross(&e);
+            let row = Vector6::new(xe.x, xe.y, xe.z, e.x, e.y, e.z);
+            ata += row * row.transpose();
+            atb += row * d[i][axis];
+        }
+    }
+    // Fewer than three non-collinear points leave the motion undetermined: keep the field.
+    let s = ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros);
+    (
+        Vector3::new(s[0], s[1], s[2]),
+        Vector3::new(s[3], s[4], s[5]),
+    )
 }
 
 impl Generator {
@@ -615,4 +671,46 @@ fn noise_seed(seed: u64, cam: usize, frame: i64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identity_offsets_change_the_shape_not_the_pose() {
+        let rig = actor::plate_rig(1, false).unwrap();
+        let skin = skin_vertices(&rig);
+        assert!(
+            skin.len() < rig.neutral().len(),
+            "the eyes and teeth are not skin"
+        );
+        for seed in [1, 3, 7] {
+            let d = identity_offsets(&rig, seed);
+            let (w, t) = rigid_part(rig.neutral(), &d, &skin);
+            assert!(w.norm().to_degrees() < 1e-9, "seed {seed}: turn {w}");
+            assert!(t.norm() < 1e-12, "seed {seed}: shift {t}");
+            let largest = d.iter().map(|v| v.norm()).fold(0.0, f64::max);
+            assert!(
+                (5e-4..5e-3).contains(&largest),
+                "seed {seed}: the field is still a change of a few mm: {largest}"
+            );
+        }
+    }
+
+    #[test]
+    fn rigid_part_recovers_a_small_rigid_motion() {
+        let x: Vec<Vector3<f64>> = (0..40)
+            .map(|i| {
+                let a = i as f64 * 0.7;
+                Vector3::new(a.sin(), (1.3 * a).cos(), (0.4 * a).sin()) * 0.1
+            })
+            .collect();
+        let w = Vector3::new(0.01, -0.02, 0.005);
+        let t = Vector3::new(0.001, 0.0, -0.002);
+        let d: Vec<Vector3<f64>> = x.iter().map(|p| w.cross(p) + t).collect();
+        let used: Vec<usize> = (0..x.len()).collect();
+        let (w_fit, t_fit) = rigid_part(&x, &d, &used);
+        assert!((w_fit - w).norm() < 1e-12 && (t_fit - t).norm() < 1e-12);
+    }
 }

@@ -915,16 +915,16 @@ fn solve_frame(
     }
     let (start, schedule, kind) = match previous {
         Some(p) if !ctx.settings.cold_every_frame => {
-            // The previous frame's expression, and its head pose or the PnP pose, whichever
+            // The previous frame's jaw opening, and its head pose or the PnP pose, whichever
             // fits this frame's landmarks better (a fast turn moves the head farther between
             // frames than the rigid stage can follow). With stereo the previous pose is kept
             // unless the PnP pose fits the landmarks with half its residual or less (a quarter
             // of the cost): the PnP pose carries the landmarks' bias, the previous pose the
             // stereo stages' result, so the PnP start is for when the head has moved away.
             let stereo = views.len() >= 2 && ctx.settings.stages.stereo;
-            let mut start = p.clone();
+            let mut start = warm_start(p, &ctx.solver.rig.neutral_params());
             if let Some(fit) = &pnp {
-                let mut alt = p.clone();
+                let mut alt = start.clone();
                 alt.pose = fit.pose;
                 let rigid = stages::warm_rigid_stage();
                 let (alt_cost, kept_cost) = (
@@ -966,6 +966,19 @@ fn solve_frame(
         }
     }
     Ok(rec)
+}
+
+/// Where a warm frame starts: the previous frame's head pose and jaw opening, which move
+/// smoothly, with the jaw's rest pose and the blendshape weights back at neutral, as at a cold
+/// start. Carried over, those last two bring what the previous frame's expression stage traded
+/// against the head, and the head drifts a little further each frame (24-frame stereo shoots,
+/// seeds 3 and 7: median rotation error 0.90 and 1.04 deg carried, 0.65 and 0.83 deg reset;
+/// docs/accuracy.md).
+fn warm_start(previous: &RigParams, neutral: &RigParams) -> RigParams {
+    let mut start = neutral.clone();
+    start.pose = previous.pose;
+    start.jaw.rotation.x = previous.jaw.rotation.x;
+    start
 }
 
 fn collect_records(
@@ -1082,6 +1095,27 @@ fn assemble(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::Weights;
+
+    #[test]
+    fn a_warm_start_keeps_the_head_and_jaw_opening_and_resets_the_rest() {
+        let neutral = RigParams {
+            weights: Weights(vec![0.0; 3]),
+            ..RigParams::default()
+        };
+        let mut previous = neutral.clone();
+        previous.pose = Pose::facing_camera(0.7);
+        previous.jaw.rotation.x = 0.12;
+        previous.jaw.rotation.y = 0.03;
+        previous.jaw.translation.z = 0.004;
+        previous.weights = Weights(vec![0.4, 0.1, 0.9]);
+        let start = warm_start(&previous, &neutral);
+        assert_eq!(start.pose, previous.pose);
+        assert_eq!(start.jaw.rotation.x, 0.12);
+        assert_eq!(start.jaw.rotation.y, 0.0);
+        assert_eq!(start.jaw.translation, neutral.jaw.translation);
+        assert_eq!(start.weights, neutral.weights);
+    }
 
     #[test]
     fn segments_start_on_the_keyframe_grid_of_the_shoot() {

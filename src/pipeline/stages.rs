@@ -5,8 +5,9 @@
 //! translation from them (with the contour edge term E2); rigid with the jaw landmarks in; the
 //! jaw opening plus rigid with the mouth weighted up; every jaw parameter; then the jaw and every
 //! blendshape with the L2 regulariser on the weights and a prior tying the head to the rigid
-//! result. A warm start (from the previous frame's result) skips the translation-only and
-//! jaw-landmark rigid stages, which only serve to get the head into the basin.
+//! result. A warm start (from the previous frame's head pose and jaw opening) skips the
+//! translation-only and jaw-landmark rigid stages, which only serve to get the head into the
+//! basin.
 
 use std::sync::Arc;
 use std::time::Instant;
