@@ -154,6 +154,16 @@ impl RigBlocks {
     }
 
     /// Writes block values (e.g. a solution) into `p`.
+    /// The rig parameters of the blocks with `want[i]`, in block order (a Jacobian's columns).
+    pub fn selected(&self, want: &[bool]) -> Vec<ParamId> {
+        self.0
+            .iter()
+            .zip(want)
+            .filter(|(_, w)| **w)
+            .flat_map(|(b, _)| b.params())
+            .collect()
+    }
+
     pub fn apply(&self, p: &mut RigParams, values: &[&[f64]]) {
         for (b, v) in self.0.iter().zip(values) {
             for (id, x) in b.params().into_iter().zip(v.iter()) {
@@ -165,6 +175,28 @@ impl RigBlocks {
 
 /// The blocks' sizes, or why `blocks` and `base` do not fit `rig`: an empty block, an unknown
 /// blendshape, a parameter in two blocks, or base weights of the wrong count.
+/// Why `parameters` (and the Jacobian request `want`) do not fit a block whose parameter blocks
+/// have `sizes`, if they do not: the solver hands every residual block its own layout, so a
+/// mismatch is a caller's bug, reported rather than indexed out of bounds.
+pub(crate) fn check_parameter_sizes(
+    sizes: &[usize],
+    parameters: &[&[f64]],
+    want: &[bool],
+) -> Result<(), String> {
+    let fits = parameters.len() == sizes.len()
+        && want.len() == sizes.len()
+        && parameters.iter().zip(sizes).all(|(p, &n)| p.len() == n);
+    if fits {
+        return Ok(());
+    }
+    Err(format!(
+        "parameter blocks of sizes {:?} given (Jacobians asked for {} of them), the block takes {:?}",
+        parameters.iter().map(|p| p.len()).collect::<Vec<_>>(),
+        want.len(),
+        sizes
+    ))
+}
+
 pub(crate) fn check_blocks(
     rig: &Rig,
     blocks: &RigBlocks,

@@ -23,7 +23,10 @@ use std::sync::Arc;
 use facesolve_calib::PinholeCamera;
 
 use super::EnergyError;
-use super::blocks::{Appearance, EvalTimes, RigBlocks, check_blocks, resample_window, robust_pair};
+use super::blocks::{
+    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, resample_window,
+    robust_pair,
+};
 use super::encode::{encode_render, encode_tangent};
 use super::observation::PlateObservation;
 use super::weights::LandmarkWeights;
@@ -34,7 +37,7 @@ use crate::networks::landmarks::{
 use crate::render::{
     Background, MeshTopology, ParameterSet, Renderer, Scene, TangentImages, crop_camera,
 };
-use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
+use crate::rig::{ParamSelection, Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
 use facesolve_cameras::LinearImage;
 
@@ -281,33 +284,16 @@ impl LandmarkBlock {
         want: &[bool],
     ) -> Result<LandmarkBlockEval, EnergyError> {
         let obs = &self.observation;
-        if parameters.len() != self.sizes.len()
-            || parameters
-                .iter()
-                .zip(&self.sizes)
-                .any(|(p, &n)| p.len() != n)
-            || want.len() != self.sizes.len()
-        {
-            return Err(EnergyError::Invalid {
+        check_parameter_sizes(&self.sizes, parameters, want).map_err(|message| {
+            EnergyError::Invalid {
                 camera: obs.camera.clone(),
                 frame: obs.frame,
-                message: format!(
-                    "parameter blocks of sizes {:?} given, the block takes {:?}",
-                    parameters.iter().map(|p| p.len()).collect::<Vec<_>>(),
-                    self.sizes
-                ),
-            });
-        }
+                message,
+            }
+        })?;
         let mut p = self.base.clone();
         self.blocks.apply(&mut p, parameters);
-        let selection: Vec<ParamId> = self
-            .blocks
-            .0
-            .iter()
-            .zip(want)
-            .filter(|(_, w)| **w)
-            .flat_map(|(b, _)| b.params())
-            .collect();
+        let selection = self.blocks.selected(want);
         let rig_err = |source| EnergyError::Rig {
             camera: obs.camera.clone(),
             frame: obs.frame,

@@ -23,12 +23,15 @@ use facesolve_calib::PinholeCamera;
 use facesolve_cameras::LinearImage;
 
 use super::EnergyError;
-use super::blocks::{Appearance, EvalTimes, RigBlocks, check_blocks, resample_window, robust_map};
+use super::blocks::{
+    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, resample_window,
+    robust_map,
+};
 use crate::networks::crop::FaceCrop;
 use crate::render::{
     Background, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages, crop_camera,
 };
-use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
+use crate::rig::{ParamSelection, Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
 
 /// The photometric energy of one camera at one frame as a solver residual block.
@@ -191,30 +194,11 @@ impl PhotometricBlock {
             frame: self.label.1,
             message,
         };
-        if parameters.len() != self.sizes.len()
-            || parameters
-                .iter()
-                .zip(&self.sizes)
-                .any(|(p, &n)| p.len() != n)
-            || want.len() != self.sizes.len()
-        {
-            return Err(invalid(format!(
-                "parameter blocks of sizes {:?} given, the block takes {:?}",
-                parameters.iter().map(|p| p.len()).collect::<Vec<_>>(),
-                self.sizes
-            )));
-        }
+        check_parameter_sizes(&self.sizes, parameters, want).map_err(invalid)?;
         let start = std::time::Instant::now();
         let mut p = self.base.clone();
         self.blocks.apply(&mut p, parameters);
-        let selection: Vec<ParamId> = self
-            .blocks
-            .0
-            .iter()
-            .zip(want)
-            .filter(|(_, w)| **w)
-            .flat_map(|(b, _)| b.params())
-            .collect();
+        let selection = self.blocks.selected(want);
         let rig_err = |e: crate::rig::RigError| invalid(e.to_string());
         let (mesh, vertex_tangents) = if selection.is_empty() {
             (self.rig.evaluate(&p).map_err(rig_err)?, None)

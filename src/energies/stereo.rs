@@ -36,9 +36,9 @@ use facesolve_cameras::LinearImage;
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
 use super::EnergyError;
-use super::blocks::{Appearance, RigBlocks, check_blocks, robust_map};
+use super::blocks::{Appearance, RigBlocks, check_blocks, check_parameter_sizes, robust_map};
 use crate::render::{Background, MeshTopology, Renderer, Scene};
-use crate::rig::{ParamId, ParamSelection, Rig, RigParams};
+use crate::rig::{ParamSelection, Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
 
 /// How the block picks and compares its surface points.
@@ -303,29 +303,10 @@ impl StereoBlock {
             frame: self.label.1,
             message,
         };
-        if parameters.len() != self.sizes.len()
-            || parameters
-                .iter()
-                .zip(&self.sizes)
-                .any(|(p, &n)| p.len() != n)
-            || want.len() != self.sizes.len()
-        {
-            return Err(invalid(format!(
-                "parameter blocks of sizes {:?} given, the block takes {:?}",
-                parameters.iter().map(|p| p.len()).collect::<Vec<_>>(),
-                self.sizes
-            )));
-        }
+        check_parameter_sizes(&self.sizes, parameters, want).map_err(invalid)?;
         let mut p = self.base.clone();
         self.blocks.apply(&mut p, parameters);
-        let selection: Vec<ParamId> = self
-            .blocks
-            .0
-            .iter()
-            .zip(want)
-            .filter(|(_, w)| **w)
-            .flat_map(|(b, _)| b.params())
-            .collect();
+        let selection = self.blocks.selected(want);
         let rig_err = |e: crate::rig::RigError| invalid(e.to_string());
         let (mesh, tangents) = if selection.is_empty() {
             (self.rig.evaluate(&p).map_err(rig_err)?, None)
