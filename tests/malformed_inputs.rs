@@ -112,6 +112,11 @@ const GLTF: &[Case] = &[
     ("gltf/missing_buffer.gltf", "missing.bin"),
     ("gltf/wrong_encoding.gltf", "UTF-16"),
     ("gltf/not_gltf.glb", "not a readable glTF"),
+    (
+        "gltf/position_accessor_missing.gltf",
+        "POSITION names accessor 0 but the file has 0 accessors",
+    ),
+    ("gltf/node_cycle.glb", "node 0 is reached twice"),
 ];
 
 const PLATES: &[Case] = &[

@@ -11,24 +11,48 @@ use nalgebra::{Matrix4, Vector2, Vector3, Vector4};
 
 use super::{Blendshape, Jaw, Part, Rig, RigData, RigError, Surface};
 
-fn world_transforms(doc: &gltf::Document) -> Vec<Option<Matrix4<f64>>> {
-    let mut out = vec![None; doc.nodes().len()];
-    fn visit(n: gltf::Node, parent: Matrix4<f64>, out: &mut [Option<Matrix4<f64>>]) {
-        let local = Matrix4::from_fn(|r, c| n.transform().matrix()[c][r] as f64);
-        let m = parent * local;
-        out[n.index()] = Some(m);
-        for ch in n.children() {
-            visit(ch, m, out);
-        }
-    }
+/// Every node's world transform (`None` for nodes outside the scene), or why the hierarchy is not
+/// a forest.
+fn world_transforms(doc: &gltf::Document) -> Result<Vec<Option<Matrix4<f64>>>, String> {
+    let n = doc.nodes().len();
+    let mut out = vec![None; n];
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(s) => s.nodes().collect(),
-        None => doc.nodes().collect(),
+        None => {
+            // No scene: every node that is no other node's child.
+            let mut child = vec![false; n];
+            for node in doc.nodes() {
+                for c in node.children() {
+                    child[c.index()] = true;
+                }
+            }
+            doc.nodes().filter(|node| !child[node.index()]).collect()
+        }
     };
-    for r in roots {
-        visit(r, Matrix4::identity(), &mut out);
+    // Depth first with an explicit stack (a deep chain of nodes must not overflow the call
+    // stack); a node reached twice is a cycle or a shared child, which glTF forbids (nodes form
+    // disjoint trees) and which would otherwise recurse forever or multiply the work.
+    let mut stack: Vec<(gltf::Node, Matrix4<f64>)> = roots
+        .into_iter()
+        .rev()
+        .map(|r| (r, Matrix4::identity()))
+        .collect();
+    while let Some((node, parent)) = stack.pop() {
+        let i = node.index();
+        if out[i].is_some() {
+            return Err(format!(
+                "node {i} is reached twice in the scene's node hierarchy (a cycle, or a node \
+                 with two parents); glTF nodes must form trees"
+            ));
+        }
+        let local = Matrix4::from_fn(|r, c| node.transform().matrix()[c][r] as f64);
+        let m = parent * local;
+        out[i] = Some(m);
+        for ch in node.children() {
+            stack.push((ch, m));
+        }
     }
-    out
+    Ok(out)
 }
 
 /// One mesh node's triangles at the rest pose.
@@ -61,7 +85,7 @@ fn surface_for(name: &str) -> Surface {
 pub fn load(path: &Path) -> Result<Rig, RigError> {
     let err = |m: String| RigError::file(path, m);
     let (doc, buffers) = import(path).map_err(err)?;
-    let world = world_transforms(&doc);
+    let world = world_transforms(&doc).map_err(err)?;
     let mut nodes: Vec<gltf::Node> = doc
         .nodes()
         .filter(|n| n.mesh().is_some() && world[n.index()].is_some())
@@ -180,7 +204,27 @@ fn import(path: &Path) -> Result<(gltf::Document, Vec<gltf::buffer::Data>), Stri
             .into_bytes()
     };
     let unreadable = |e: gltf::Error| format!("not a readable glTF 2.0 file: {e}");
-    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(&bytes).map_err(unreadable)?;
+    let gltf::Gltf { document, blob } =
+        gltf::Gltf::from_slice_without_validation(&bytes).map_err(unreadable)?;
+    // gltf-json 1.4's validation reads a primitive's POSITION accessor before it checks the
+    // index (an out-of-range one panics), so that index is checked here first.
+    let json = document.into_json();
+    for (m, mesh) in json.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            let position = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
+            if let Some(i) = prim.attributes.get(&position)
+                && i.value() >= json.accessors.len()
+            {
+                return Err(format!(
+                    "mesh {m} primitive {p}: POSITION names accessor {} but the file has {} \
+                     accessors",
+                    i.value(),
+                    json.accessors.len()
+                ));
+            }
+        }
+    }
+    let document = gltf::Document::from_json(json).map_err(unreadable)?;
     for b in document.buffers() {
         if let gltf::buffer::Source::Uri(uri) = b.source()
             && !uri.starts_with("data:")

@@ -242,6 +242,15 @@ def gltfs():
     put("gltf/missing_buffer.gltf", json.dumps(doc))
     put("gltf/wrong_encoding.gltf", utf16(json.dumps(gltf_doc(uri="missing.bin")[0])))
     put("gltf/not_gltf.glb", b"this is not a glTF file at all\n")
+    # Found by the gltf fuzz target: "accessors" misspelt, so POSITION names an accessor that
+    # does not exist (the gltf crate's validation indexed it and panicked).
+    doc, _ = gltf_doc(uri="missing.bin")
+    doc["accsesors"] = doc.pop("accessors")
+    put("gltf/position_accessor_missing.gltf", json.dumps(doc))
+
+    def cycle(d):
+        d["nodes"][0]["children"] = [0]
+    put("gltf/node_cycle.glb", glb(*gltf_doc(extra=cycle)))
 
 
 # ---------------------------------------------------------------------------------------------
