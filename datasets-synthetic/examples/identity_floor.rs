@@ -13,7 +13,7 @@
 //! roll), degrees, and the translation, millimetres. `identity_offsets` removes the field's rigid
 //! part over the whole skin, so what is printed is what one view's skin still sees of it.
 
-use facesolve_synthetic::{actor, identity_offsets, skin_vertices};
+use facesolve_synthetic::{actor, identity_offsets, rigid_part, skin_vertices};
 use nalgebra::{Matrix6, Vector3, Vector6};
 
 fn main() -> anyhow::Result<()> {
@@ -40,19 +40,9 @@ fn main() -> anyhow::Result<()> {
             let used: Vec<usize> = (0..x.len())
                 .filter(|&i| skin[i] && normals[i].dot(&view) > 0.5)
                 .collect();
-            let p2p = fit(&used, |i, row| {
-                // w x x + t = d, one row per axis.
-                for (a, &offset) in d[i].iter().enumerate() {
-                    let e = Vector3::ith(a, 1.0);
-                    let xe = x[i].cross(&e);
-                    row.push((Vector6::new(xe.x, xe.y, xe.z, e.x, e.y, e.z), offset));
-                }
-            });
-            let p2l = fit(&used, |i, row| {
-                let xn = x[i].cross(&normals[i]);
-                let n = normals[i];
-                row.push((Vector6::new(xn.x, xn.y, xn.z, n.x, n.y, n.z), n.dot(&d[i])));
-            });
+            let (w, t) = rigid_part(x, &d, &used);
+            let p2p = Vector6::new(w.x, w.y, w.z, t.x, t.y, t.z);
+            let p2l = point_to_plane(x, &normals, &d, &used);
             println!(
                 "{seed:>4} {yaw_deg:>+5.0}  | {} | {}",
                 describe(&p2p),
@@ -63,18 +53,21 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Least squares over the rows `rows(i)` adds for each used vertex: `[w; t]`.
-fn fit(used: &[usize], rows: impl Fn(usize, &mut Vec<(Vector6<f64>, f64)>)) -> Vector6<f64> {
+/// The small rigid motion `[w; t]` whose displacement `w x x + t` best matches `d` along each
+/// vertex normal (least squares over `used`): a slide along the surface costs nothing.
+fn point_to_plane(
+    x: &[Vector3<f64>],
+    normals: &[Vector3<f64>],
+    d: &[Vector3<f64>],
+    used: &[usize],
+) -> Vector6<f64> {
     let mut ata = Matrix6::zeros();
     let mut atb = Vector6::zeros();
-    let mut buf = Vec::new();
     for &i in used {
-        buf.clear();
-        rows(i, &mut buf);
-        for (a, b) in &buf {
-            ata += a * a.transpose();
-            atb += a * *b;
-        }
+        let (n, xn) = (normals[i], x[i].cross(&normals[i]));
+        let row = Vector6::new(xn.x, xn.y, xn.z, n.x, n.y, n.z);
+        ata += row * row.transpose();
+        atb += row * n.dot(&d[i]);
     }
     ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros)
 }

@@ -153,7 +153,6 @@ impl RigBlocks {
             .collect()
     }
 
-    /// Writes block values (e.g. a solution) into `p`.
     /// The rig parameters of the blocks with `want[i]`, in block order (a Jacobian's columns).
     pub fn selected(&self, want: &[bool]) -> Vec<ParamId> {
         self.0
@@ -164,6 +163,7 @@ impl RigBlocks {
             .collect()
     }
 
+    /// Writes block values (e.g. a solution) into `p`.
     pub fn apply(&self, p: &mut RigParams, values: &[&[f64]]) {
         for (b, v) in self.0.iter().zip(values) {
             for (id, x) in b.params().into_iter().zip(v.iter()) {

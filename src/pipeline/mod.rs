@@ -37,6 +37,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::energies::{
     Appearance, CropJitter, EnergyError, LandmarkWeights, ObserveOptions, PlateObservation,
+    RigBlock,
 };
 use crate::networks::store::{ModelId, ModelStore};
 use crate::render::MeshTopology;
@@ -977,7 +978,9 @@ fn solve_frame(
 fn warm_start(previous: &RigParams, neutral: &RigParams) -> RigParams {
     let mut start = neutral.clone();
     start.pose = previous.pose;
-    start.jaw.rotation.x = previous.jaw.rotation.x;
+    for id in RigBlock::JawOpen.params() {
+        start.set(id, previous.get(id));
+    }
     start
 }
 
