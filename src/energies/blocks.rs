@@ -298,3 +298,48 @@ pub(crate) fn resample_window(
         pixels,
     }
 }
+
+/// Barycentric centres of the `levels`² sub-triangles of a triangle cut into a `levels` grid.
+pub(crate) fn triangle_grid(levels: usize) -> Vec<[f64; 3]> {
+    let l = levels as f64;
+    let mut out = Vec::with_capacity(levels * levels);
+    for i in 0..levels {
+        for j in 0..levels - i {
+            let (a, b) = ((i as f64 + 1.0 / 3.0) / l, (j as f64 + 1.0 / 3.0) / l);
+            out.push([1.0 - a - b, a, b]);
+            if i + j + 1 < levels {
+                let (a, b) = ((i as f64 + 2.0 / 3.0) / l, (j as f64 + 2.0 / 3.0) / l);
+                out.push([1.0 - a - b, a, b]);
+            }
+        }
+    }
+    out
+}
+
+/// Splits a row-major `m x n_sel` Jacobian over the selected parameters (the blocks with
+/// `want[i]`, in block order, as [`RigBlocks::selected`] lists them) into one row-major
+/// `m x size` Jacobian per block, `None` for the blocks not wanted.
+pub(crate) fn split_columns(
+    jac: &[f64],
+    m: usize,
+    n_sel: usize,
+    sizes: &[usize],
+    want: &[bool],
+) -> Vec<Option<Vec<f64>>> {
+    let mut jacobians = Vec::with_capacity(sizes.len());
+    let mut col = 0;
+    for (&n, &w) in sizes.iter().zip(want) {
+        if !w {
+            jacobians.push(None);
+            continue;
+        }
+        let mut block = vec![0.0; m * n];
+        for row in 0..m {
+            block[row * n..(row + 1) * n]
+                .copy_from_slice(&jac[row * n_sel + col..row * n_sel + col + n]);
+        }
+        col += n;
+        jacobians.push(Some(block));
+    }
+    jacobians
+}

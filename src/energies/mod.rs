@@ -73,6 +73,7 @@
 
 pub mod blocks;
 pub mod encode;
+pub mod flow;
 pub mod landmark;
 pub mod observation;
 pub mod photometric;
@@ -81,6 +82,7 @@ pub mod stereo;
 pub mod weights;
 
 pub use blocks::{Appearance, EvalTimes, RigBlock, RigBlocks};
+pub use flow::{FlowBlock, FlowOptions};
 pub use landmark::{LandmarkBlock, LandmarkBlockEval, RenderPath, SharedNetwork};
 pub use observation::{
     CropJitter, ObserveOptions, PlateObservation, observe_plate, observe_plate_linear,

@@ -36,7 +36,10 @@ use facesolve_cameras::LinearImage;
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
 use super::EnergyError;
-use super::blocks::{Appearance, RigBlocks, check_blocks, check_parameter_sizes, robust_map};
+use super::blocks::{
+    Appearance, RigBlocks, check_blocks, check_parameter_sizes, robust_map, split_columns,
+    triangle_grid,
+};
 use crate::render::{Background, MeshTopology, Renderer, Scene};
 use crate::rig::{ParamSelection, Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
@@ -383,21 +386,7 @@ impl StereoBlock {
                 }
             }
         }
-        let mut jacobians = Vec::with_capacity(self.sizes.len());
-        let mut col = 0;
-        for (&n, &w) in self.sizes.iter().zip(want) {
-            if !w {
-                jacobians.push(None);
-                continue;
-            }
-            let mut block = vec![0.0; m * n];
-            for row in 0..m {
-                block[row * n..(row + 1) * n]
-                    .copy_from_slice(&jac[row * n_sel + col..row * n_sel + col + n]);
-            }
-            col += n;
-            jacobians.push(Some(block));
-        }
+        let jacobians = split_columns(&jac, m, n_sel, &self.sizes, want);
         Ok((residuals, jacobians))
     }
 }
@@ -421,23 +410,6 @@ impl CostFunction for StereoBlock {
             self.evaluate_full(parameters, want)
         })
     }
-}
-
-/// Barycentric centres of the `levels`² sub-triangles of a triangle cut into a `levels` grid.
-fn triangle_grid(levels: usize) -> Vec<[f64; 3]> {
-    let l = levels as f64;
-    let mut out = Vec::with_capacity(levels * levels);
-    for i in 0..levels {
-        for j in 0..levels - i {
-            let (a, b) = ((i as f64 + 1.0 / 3.0) / l, (j as f64 + 1.0 / 3.0) / l);
-            out.push([1.0 - a - b, a, b]);
-            if i + j + 1 < levels {
-                let (a, b) = ((i as f64 + 2.0 / 3.0) / l, (j as f64 + 2.0 / 3.0) / l);
-                out.push([1.0 - a - b, a, b]);
-            }
-        }
-    }
-    out
 }
 
 /// A window of a linear RGB plate blurred by a Gaussian, sampled bilinearly (pixel centres at
