@@ -137,6 +137,42 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
             .contains("no face detected"),
         "{hidden}"
     );
+    // The temporal stage infilled it from its neighbours' plate flow: every frame is in
+    // solved.json, the hidden one flagged in its record, beside the unrefined and the
+    // interpolated tracks.
+    assert_eq!(hidden["infilled"], true, "{hidden}");
+    assert!(hidden["params"].is_null() && hidden["infilled_params"].is_object());
+    let frames_of = |name: &str| -> Vec<i64> {
+        json(&run.join(name))["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["frame"].as_i64().unwrap())
+            .collect()
+    };
+    let every: Vec<i64> = (1..=FRAMES as i64).collect();
+    for name in ["solved.json", "unrefined.json", "interpolated.json"] {
+        assert_eq!(frames_of(name), every, "{name}");
+    }
+    assert!(
+        run_json["temporal"]["infilled"]
+            .as_array()
+            .unwrap()
+            .contains(&Value::from(2)),
+        "{}",
+        run_json["temporal"]
+    );
+    let infilled = report(&run.join("solved.json"), &run.join("report-infilled"));
+    let hidden_error = infilled["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["frame"] == 2)
+        .unwrap()["rotation_deg"]
+        .as_f64()
+        .unwrap();
+    println!("infilled frame 2: {hidden_error:.3} deg");
+    assert!(hidden_error < 4.0, "infilled frame 2: {hidden_error} deg");
     let frame = json(&run.join("frames/0004.json"));
     let stages: Vec<&str> = frame["stages"]
         .as_array()
@@ -171,6 +207,34 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
         "--photometric",
     ]);
     assert!(out.contains(&format!("{FRAMES} kept")), "{out}");
+    assert_eq!(std::fs::read(run.join("frames/0003.json")).unwrap(), before);
+    // The temporal settings change only the assembly: without refinement solved.json is the
+    // unrefined track, and without infill the hidden frame is out and no longer flagged.
+    ok(&[
+        "solve",
+        &manifest(),
+        "--out",
+        run.to_str().unwrap(),
+        "--photometric",
+        "--merge",
+        "--refine",
+        "none",
+    ]);
+    assert_eq!(
+        json(&run.join("solved.json"))["frames"],
+        json(&run.join("unrefined.json"))["frames"]
+    );
+    ok(&[
+        "solve",
+        &manifest(),
+        "--out",
+        run.to_str().unwrap(),
+        "--photometric",
+        "--merge",
+        "--no-infill",
+    ]);
+    assert!(!frames_of("solved.json").contains(&2));
+    assert!(json(&run.join("frames/0002.json"))["infilled"].is_null());
     assert_eq!(std::fs::read(run.join("frames/0003.json")).unwrap(), before);
 }
 
@@ -271,7 +335,10 @@ fn disjoint_chunks_of_one_run_then_merge() {
         .collect();
     let solved_records = records.iter().filter(|r| !r["params"].is_null()).count();
     assert!(solved_records >= FRAMES as usize - 1);
-    assert_eq!(solved["frames"].as_array().unwrap().len(), solved_records);
+    // Every frame: the solved ones and the infilled.
+    assert_eq!(solved["frames"].as_array().unwrap().len(), FRAMES as usize);
+    let infilled = records.iter().filter(|r| r["infilled"] == true).count();
+    assert!(infilled >= FRAMES as usize - solved_records);
     // Frame 3 is no keyframe: its chunk re-solved (or read) frames 1-2 first and started it
     // as the uninterrupted run did, so the chunked run equals that run exactly.
     let whole = whole_mono();

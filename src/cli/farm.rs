@@ -112,6 +112,7 @@ fn submit(args: SubmitArgs) -> anyhow::Result<()> {
         prepare_only: false,
         jobs: 1,
         settings: settings.clone(),
+        temporal: Default::default(),
         progress: false,
     };
     // Refuses a run directory holding another run's settings before anything reaches the farm.

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use facesolve::pipeline::temporal::{Refinement, TemporalSettings};
 use facesolve::pipeline::{DEFAULT_KEYFRAME_INTERVAL, SolveRequest, SolveSettings, solve};
 
 #[derive(Args)]
@@ -33,6 +34,78 @@ pub struct SolveArgs {
     jobs: usize,
     #[command(flatten)]
     options: SolveOptions,
+    #[command(flatten)]
+    temporal: TemporalOptions,
+}
+
+/// The temporal stage's options (docs/pipeline.md, "Temporal stage"). They change only the
+/// assembled tracks, so `--merge` can assemble a finished run again with others.
+#[derive(Args, Clone, Debug, Default, PartialEq)]
+pub struct TemporalOptions {
+    /// Leave the frames without a solve out of the tracks instead of infilling them from the
+    /// plate flow.
+    #[arg(long)]
+    pub no_infill: bool,
+    /// Sweeps over each gap of frames without a solve, alternately forward and backward
+    /// [default: 2].
+    #[arg(long)]
+    pub infill_sweeps: Option<usize>,
+    /// How solved.json's head track is refined over time: none, average (three-frame),
+    /// quadratic (a local quadratic fit), plate-flow or hybrid [default: average].
+    #[arg(long)]
+    pub refine: Option<Refinement>,
+    /// Frames either side of a frame in the quadratic fit [default: 3].
+    #[arg(long)]
+    pub refine_half_width: Option<usize>,
+    /// Averaging and the quadratic fit leave out frames whose head acceleration exceeds this
+    /// many robust standard deviations of the shoot's (0: smooth every frame) [default: 3].
+    #[arg(long)]
+    pub motion_limit: Option<f64>,
+    /// Sweeps of plate-flow smoothing [default: 2].
+    #[arg(long)]
+    pub refine_sweeps: Option<usize>,
+    /// Jacobi sweeps of plate-flow smoothing (each frame sees its neighbours' previous values)
+    /// instead of Gauss-Seidel.
+    #[arg(long)]
+    pub jacobi: bool,
+}
+
+impl TemporalOptions {
+    pub fn settings(&self) -> anyhow::Result<TemporalSettings> {
+        let mut t = TemporalSettings {
+            infill: !self.no_infill,
+            gauss_seidel: !self.jacobi,
+            ..Default::default()
+        };
+        if let Some(n) = self.infill_sweeps {
+            if n == 0 {
+                bail!("--infill-sweeps must be at least 1");
+            }
+            t.infill_sweeps = n;
+        }
+        if let Some(r) = self.refine {
+            t.refinement = r;
+        }
+        if let Some(m) = self.refine_half_width {
+            if m < 2 {
+                bail!("--refine-half-width must be at least 2 (a quadratic through 5 frames)");
+            }
+            t.refine_half_width = m;
+        }
+        if let Some(k) = self.motion_limit {
+            if !(k >= 0.0 && k.is_finite()) {
+                bail!("--motion-limit must be 0 or positive, not {k}");
+            }
+            t.motion_limit_sigmas = k;
+        }
+        if let Some(n) = self.refine_sweeps {
+            if n == 0 {
+                bail!("--refine-sweeps must be at least 1");
+            }
+            t.refine_sweeps = n;
+        }
+        Ok(t)
+    }
 }
 
 /// The options that make a run what it is (recorded in RUN/settings.json): every process of
@@ -214,6 +287,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<()> {
         prepare_only: args.prepare,
         jobs: args.jobs,
         settings,
+        temporal: args.temporal.settings()?,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
     let fresh = !args.out.exists();

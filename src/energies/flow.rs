@@ -189,8 +189,7 @@ impl FlowBlock {
                 let normal = (v[1] - v[0]).cross(&(v[2] - v[0]));
                 let centroid = (v[0] + v[1] + v[2]) / 3.0;
                 let to = centre - centroid;
-                if normal.norm() == 0.0 || normal.dot(&to) < o.min_cos * normal.norm() * to.norm()
-                {
+                if normal.norm() == 0.0 || normal.dot(&to) < o.min_cos * normal.norm() * to.norm() {
                     continue;
                 }
                 let xc = v.map(|x| rt.apply(&x));
@@ -266,6 +265,35 @@ impl FlowBlock {
     /// How many surface points the block carries.
     pub fn num_points(&self) -> usize {
         self.points.len()
+    }
+
+    /// Each point's distance (pixels) from where the plate flow puts it, at `params` (all of
+    /// frame `b`'s parameters): how well a pose agrees with the plate's motion.
+    pub fn point_errors_px(&self, params: &RigParams) -> Result<Vec<f64>, EnergyError> {
+        let mesh = self
+            .rig
+            .evaluate(params)
+            .map_err(|e| EnergyError::Invalid {
+                camera: self.label.0.clone(),
+                frame: self.label.1,
+                message: e.to_string(),
+            })?;
+        let rt = &self.camera.rt_cam_ref;
+        Ok(self
+            .points
+            .iter()
+            .map(|point| {
+                let tri = mesh.triangles[point.triangle];
+                let x: Vector3<f64> = (0..3)
+                    .map(|i| mesh.positions[tri[i] as usize] * point.bary[i])
+                    .sum();
+                let xc = rt.apply(&x);
+                if xc.z <= 1e-6 {
+                    return f64::INFINITY;
+                }
+                (self.camera.project(&xc) - point.target).norm()
+            })
+            .collect())
     }
 
     /// Residuals (2 per point) and the Jacobians of the blocks with `want[i]` (row-major,
@@ -472,6 +500,16 @@ mod tests {
         assert!(err < 1e-3, "largest Jacobian difference {err}");
         // The check is not blind: a wrong weight on the derivative shows.
         let (e, j) = block.evaluate_full(&refs, &[true, true, true]).unwrap();
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let at_truth = median(block.point_errors_px(&truth).unwrap());
+        let at_base = median(block.point_errors_px(&base).unwrap());
+        assert!(
+            at_truth < 0.05 && at_base > 0.5,
+            "{at_truth} px at the truth, {at_base} px off it"
+        );
         assert!(e.iter().any(|r| r.abs() > 0.1));
         assert!(j[0].as_ref().unwrap().iter().any(|v| v.abs() > 1.0));
     }
@@ -509,11 +547,14 @@ mod tests {
             * truth.pose.rotation.to_quaternion())
         .angle()
         .to_degrees();
-        let moved = (a.pose.rotation.to_quaternion().inverse() * truth.pose.rotation.to_quaternion())
-            .angle()
-            .to_degrees();
+        let moved = (a.pose.rotation.to_quaternion().inverse()
+            * truth.pose.rotation.to_quaternion())
+        .angle()
+        .to_degrees();
         let trans = (solved.pose.translation - truth.pose.translation).norm() * 1e3;
-        let jaw = (solved.jaw.rotation.x - truth.jaw.rotation.x).abs().to_degrees();
+        let jaw = (solved.jaw.rotation.x - truth.jaw.rotation.x)
+            .abs()
+            .to_degrees();
         assert!(
             rot < 0.1 * moved && trans < 0.3 && jaw < 0.5,
             "rotation {rot:.3} deg of {moved:.2}, translation {trans:.3} mm, jaw {jaw:.3} deg"
@@ -553,10 +594,14 @@ mod tests {
             .unwrap()
             .num_points();
         assert!(some < all && some > 0, "{some} of {all}");
-        let e = make(&FlowField::zeros(10, 10), &backward, &FlowOptions::default())
-            .err()
-            .unwrap()
-            .to_string();
+        let e = make(
+            &FlowField::zeros(10, 10),
+            &backward,
+            &FlowOptions::default(),
+        )
+        .err()
+        .unwrap()
+        .to_string();
         assert!(e.contains("forward flow is 10x10"), "{e}");
         let bad = FlowOptions {
             sigma_px: 0.0,

@@ -553,9 +553,7 @@ mod tests {
             camera_failures: vec![],
             start: None,
             params: solved.then(|| ParamsRecord::new(&crate::rig::RigParams::neutral(0), &[])),
-            pnp: None,
-            pnp_median_px: None,
-            stages: vec![],
+            ..Default::default()
         };
         run.write_frame(&rec(1, true)).unwrap();
         run.write_frame(&rec(2, false)).unwrap();

@@ -11,6 +11,8 @@
 //! - [`appearance`]: texture and lighting fitted on a near-neutral frame;
 //! - [`stages`]: the per-frame schedule of Dogleg problems;
 //! - [`overlay`]: render-over-plate pictures with landmark correspondences;
+//! - [`flow`]: plate flow between frames, cached in the run;
+//! - [`temporal`]: infill of the frames without a solve, and refinement over time;
 //! - [`run`]: the run directory's files, written atomically, resumable.
 //!
 //! Over 700 lines because the orchestration (request, context, appearance frame, chunk loop,
@@ -20,12 +22,14 @@
 pub mod appearance;
 pub mod cache;
 pub mod camera;
+pub mod flow;
 pub mod groups;
 pub mod observe;
 pub mod overlay;
 pub mod pnp;
 pub mod run;
 pub mod stages;
+pub mod temporal;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -49,6 +53,7 @@ use observe::Observer;
 use pnp::{LandmarkModel, PnpView};
 use run::{FrameRecord, ParamsRecord, RunDir, write_atomic};
 use stages::{FrameSolver, FrameView, StageRecord, StageSettings};
+use temporal::TemporalSettings;
 
 /// What went wrong, naming the file, camera or frame.
 #[derive(Debug, thiserror::Error)]
@@ -142,6 +147,9 @@ pub struct SolveRequest {
     /// Keyframe segments solved in parallel.
     pub jobs: usize,
     pub settings: SolveSettings,
+    /// The temporal stage's settings (not part of `settings.json`: they change only the
+    /// assembled tracks).
+    pub temporal: TemporalSettings,
     pub progress: bool,
 }
 
@@ -312,6 +320,16 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
     } = open_run(request)?;
     if request.merge_only {
         let (records, missing) = collect_records(&run, first, last)?;
+        let ctx = if missing == 0 {
+            Some(load_context(
+                shoot.clone(),
+                &names,
+                &run,
+                &request.settings,
+            )?)
+        } else {
+            None
+        };
         assemble(
             &run,
             &shoot,
@@ -319,10 +337,19 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
             &names,
             &records,
             &request.settings,
+            &request.temporal,
+            ctx.as_ref(),
+            request.progress,
         )?;
         return Ok(SolveOutcome {
-            solved: records.values().filter(|r| r.params.is_some()).count(),
-            failed: records.values().filter(|r| r.params.is_none()).count(),
+            solved: records
+                .values()
+                .filter(|r| r.solved_params().is_some())
+                .count(),
+            failed: records
+                .values()
+                .filter(|r| r.solved_params().is_none())
+                .count(),
             kept: records.len(),
             missing,
             seconds: started.elapsed().as_secs_f64(),
@@ -391,6 +418,9 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
             &names,
             &records,
             &request.settings,
+            &request.temporal,
+            Some(&ctx),
+            request.progress,
         )?;
     } else {
         tracing::info!(
@@ -799,7 +829,7 @@ fn warm_up(
     let mut from = k;
     for f in (k..frame).rev() {
         if let Some(rec) = run.read_frame(f)? {
-            previous = rec.params.as_ref().map(ParamsRecord::params);
+            previous = rec.solved_params().map(ParamsRecord::params);
             from = f + 1;
             break;
         }
@@ -832,7 +862,7 @@ fn solve_chunk(
     let mut warmed = false;
     for &frame in frames {
         if let Some(rec) = run.read_frame(frame)? {
-            previous = rec.params.as_ref().map(ParamsRecord::params);
+            previous = rec.solved_params().map(ParamsRecord::params);
             warmed = true;
             counts.lock().expect("counts").2 += 1;
             if let Some(bar) = bar {
@@ -895,6 +925,9 @@ fn solve_frame(
         pnp: None,
         pnp_median_px: None,
         stages: Vec::new(),
+        infilled: false,
+        infilled_params: None,
+        rejected: None,
     };
     if views.is_empty() {
         rec.failure = Some(
@@ -1030,7 +1063,202 @@ fn cpu_features() -> Vec<&'static str> {
     f
 }
 
-/// Writes the tracks and `run.json` from the finished frames.
+/// What the temporal stage did, for `run.json`.
+#[derive(Clone, Debug, Default, Serialize)]
+struct TemporalSummary {
+    settings: Option<TemporalSettings>,
+    gaps: Vec<(i64, i64)>,
+    /// Solved frames whose solve the plate flow contradicts (infilled instead).
+    rejected: Vec<i64>,
+    infilled: Vec<i64>,
+    /// Why the stage did not run, or ran only in part.
+    skipped: Option<String>,
+    /// The flow check of every solved frame (the plate flows it computes are cached for the
+    /// infill and the plate-flow refinement).
+    check_seconds: f64,
+    infill_seconds: f64,
+    refine_seconds: f64,
+    refine_seconds_per_frame: f64,
+}
+
+/// The temporal stage over the finished frames (docs/pipeline.md, "Temporal stage"): infilled
+/// frame records (written back with `infilled: true`), the unrefined track (every solved and
+/// infilled frame), the interpolated one (gaps by interpolation) and the refined one.
+fn temporal_stage(
+    run: &RunDir,
+    shoot: &Shoot,
+    records: &mut BTreeMap<i64, FrameRecord>,
+    settings: &TemporalSettings,
+    ctx: Option<&Context>,
+    progress: bool,
+) -> Result<(TemporalTracks, TemporalSummary), PipelineError> {
+    let names: Vec<String> = records
+        .values()
+        .find_map(|r| r.params.as_ref())
+        .map(|p| p.weights.iter().map(|w| w.0.clone()).collect())
+        .unwrap_or_default();
+    let own: BTreeMap<i64, RigParams> = records
+        .iter()
+        .filter_map(|(f, r)| r.solved_params().map(|p| (*f, p.params())))
+        .collect();
+    let (first, last) = (
+        shoot.manifest.shoot.first_frame,
+        shoot.manifest.shoot.last_frame,
+    );
+    let mut summary = TemporalSummary {
+        settings: Some(settings.clone()),
+        ..Default::default()
+    };
+    let plate_flows = match ctx {
+        Some(_) => Some(flow::PlateFlows::new(&run.root)?),
+        None => None,
+    };
+    let flow_solver = ctx
+        .zip(plate_flows.as_ref())
+        .map(|(ctx, flows)| temporal::FlowSolver {
+            rig: ctx.solver.rig.clone(),
+            topology: ctx.solver.topology.clone(),
+            appearance: &ctx.base_appearance,
+            cameras: &ctx.cameras,
+            set: &ctx.shoot.cameras,
+            flows,
+            settings,
+        });
+    let rejected = match &flow_solver {
+        Some(fs) if settings.reject_outliers => {
+            let started = Instant::now();
+            let bar = progress.then(|| crate::progress::bar(own.len() as u64, "flow check"));
+            let r = fs.outliers(&own, || {
+                if let Some(b) = &bar {
+                    b.inc(1)
+                }
+            })?;
+            if let Some(b) = &bar {
+                b.finish_and_clear();
+            }
+            summary.check_seconds = started.elapsed().as_secs_f64();
+            r
+        }
+        _ => BTreeMap::new(),
+    };
+    for (f, why) in &rejected {
+        tracing::warn!(frame = f, "solve rejected: {why}");
+    }
+    let solved: BTreeMap<i64, RigParams> = own
+        .into_iter()
+        .filter(|(f, _)| !rejected.contains_key(f))
+        .collect();
+    summary.rejected = rejected.keys().copied().collect();
+    // Only frames the solve tried (and failed, or whose solve was rejected) are infilled: a
+    // frame without a record belongs to a range not solved yet.
+    let gaps: Vec<temporal::Gap> = temporal::gaps(&solved, first, last)
+        .into_iter()
+        .filter(|g| g.frames().all(|f| records.contains_key(&f)))
+        .collect();
+    summary.gaps = gaps.iter().map(|g| (g.first, g.last)).collect();
+    let interpolation = temporal::interpolated(&solved, &gaps);
+    let mut unrefined = solved.clone();
+    let mut infilled = BTreeMap::new();
+    if settings.infill && !gaps.is_empty() {
+        match &flow_solver {
+            Some(fs) => {
+                let started = Instant::now();
+                let n: usize = gaps.iter().map(|g| g.frames().count()).sum();
+                let bar = progress.then(|| {
+                    crate::progress::bar((n * settings.infill_sweeps.max(1)) as u64, "infill")
+                });
+                infilled = fs.infill(&solved, &gaps, &interpolation, || {
+                    if let Some(b) = &bar {
+                        b.inc(1)
+                    }
+                })?;
+                if let Some(b) = &bar {
+                    b.finish_and_clear();
+                }
+                summary.infill_seconds = started.elapsed().as_secs_f64();
+                summary.infilled = infilled.keys().copied().collect();
+                unrefined.extend(infilled.clone());
+            }
+            None => summary.skipped = Some("infill needs every frame of the shoot finished".into()),
+        }
+    }
+    // The records say what this assembly did (each assembly decides afresh from the frames'
+    // own solves, so a rerun with other temporal settings undoes an earlier one's).
+    for (f, rec) in records.iter_mut() {
+        let was = (
+            rec.infilled,
+            rec.infilled_params.clone(),
+            rec.rejected.clone(),
+        );
+        let p = infilled.get(f);
+        rec.infilled = p.is_some();
+        rec.infilled_params = p.map(|p| ParamsRecord::new(p, &names));
+        rec.rejected = rejected.get(f).cloned();
+        if was
+            != (
+                rec.infilled,
+                rec.infilled_params.clone(),
+                rec.rejected.clone(),
+            )
+        {
+            run.write_frame(rec)?;
+        }
+    }
+    let started = Instant::now();
+    let bar = (progress
+        && matches!(
+            settings.refinement,
+            temporal::Refinement::PlateFlow | temporal::Refinement::Hybrid
+        ))
+    .then(|| {
+        crate::progress::bar(
+            (unrefined.len() * settings.refine_sweeps.max(1)) as u64,
+            "refine",
+        )
+    });
+    let refined = match (settings.refinement, &flow_solver) {
+        (temporal::Refinement::PlateFlow | temporal::Refinement::Hybrid, None) => {
+            summary.skipped =
+                Some("plate-flow refinement needs every frame of the shoot finished".into());
+            unrefined.clone()
+        }
+        (_, fs) => temporal::refine(&unrefined, settings, fs.as_ref(), || {
+            if let Some(b) = &bar {
+                b.inc(1)
+            }
+        })?,
+    };
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    summary.refine_seconds = started.elapsed().as_secs_f64();
+    summary.refine_seconds_per_frame = summary.refine_seconds / unrefined.len().max(1) as f64;
+    let to_records = |m: &BTreeMap<i64, RigParams>| -> BTreeMap<i64, ParamsRecord> {
+        m.iter()
+            .map(|(f, p)| (*f, ParamsRecord::new(p, &names)))
+            .collect()
+    };
+    let mut with_interpolation = solved.clone();
+    with_interpolation.extend(interpolation);
+    Ok((
+        TemporalTracks {
+            unrefined: to_records(&unrefined),
+            interpolated: to_records(&with_interpolation),
+            refined: to_records(&refined),
+        },
+        summary,
+    ))
+}
+
+/// The tracks the temporal stage assembles.
+struct TemporalTracks {
+    unrefined: BTreeMap<i64, ParamsRecord>,
+    interpolated: BTreeMap<i64, ParamsRecord>,
+    refined: BTreeMap<i64, ParamsRecord>,
+}
+
+/// Writes the tracks and `run.json` from the finished frames, after the temporal stage.
+#[allow(clippy::too_many_arguments)]
 fn assemble(
     run: &RunDir,
     shoot: &Shoot,
@@ -1038,8 +1266,17 @@ fn assemble(
     cameras: &[String],
     records: &BTreeMap<i64, FrameRecord>,
     settings: &SolveSettings,
+    temporal_settings: &TemporalSettings,
+    ctx: Option<&Context>,
+    progress: bool,
 ) -> Result<(), PipelineError> {
-    run::write_tracks(run, records)?;
+    let mut records = records.clone();
+    let (tracks, temporal_summary) =
+        temporal_stage(run, shoot, &mut records, temporal_settings, ctx, progress)?;
+    let records = &records;
+    run::write_tracks(run, records, &tracks.refined)?;
+    run::write_track_file(run, "unrefined.json", &tracks.unrefined)?;
+    run::write_track_file(run, "interpolated.json", &tracks.interpolated)?;
     let mut totals: BTreeMap<String, StageTotals> = BTreeMap::new();
     let mut all = StageTotals::default();
     for r in records.values() {
@@ -1054,10 +1291,13 @@ fn assemble(
             }
         }
     }
-    let solved = records.values().filter(|r| r.params.is_some()).count();
+    let solved = records
+        .values()
+        .filter(|r| r.solved_params().is_some())
+        .count();
     let camera_frames: usize = records
         .values()
-        .filter(|r| r.params.is_some())
+        .filter(|r| r.solved_params().is_some())
         .map(|r| r.cameras.len())
         .sum();
     let inputs: Vec<serde_json::Value> = std::iter::once(manifest.to_path_buf())
@@ -1073,8 +1313,8 @@ fn assemble(
         .collect();
     let failed: Vec<serde_json::Value> = records
         .values()
-        .filter(|r| r.params.is_none())
-        .map(|r| serde_json::json!({"frame": r.frame, "reason": r.failure}))
+        .filter(|r| r.solved_params().is_none())
+        .map(|r| serde_json::json!({"frame": r.frame, "reason": r.failure, "infilled": r.infilled}))
         .collect();
     let doc = serde_json::json!({
         "shoot": shoot.manifest.shoot.name,
@@ -1087,6 +1327,8 @@ fn assemble(
         "stages": totals,
         "total": all,
         "seconds_per_frame_per_camera": if camera_frames > 0 { all.seconds / camera_frames as f64 } else { 0.0 },
+        "seconds_per_frame": if solved > 0 { all.seconds / solved as f64 } else { 0.0 },
+        "temporal": temporal_summary,
         "cpu_features": cpu_features(),
     });
     write_atomic(

@@ -71,7 +71,7 @@ impl ParamsRecord {
 }
 
 /// One frame's outcome: `RUN/frames/NNNN.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FrameRecord {
     pub frame: i64,
     /// Why the frame has no solve (no face in any camera, low presence, ...); `None` if solved.
@@ -88,6 +88,22 @@ pub struct FrameRecord {
     /// Median PnP reprojection distance, plate pixels.
     pub pnp_median_px: Option<f64>,
     pub stages: Vec<StageRecord>,
+    /// The temporal stage filled the frame in from its neighbours (it had no solve, see
+    /// `failure`, or its solve was `rejected`), with `infilled_params`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub infilled: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub infilled_params: Option<ParamsRecord>,
+    /// Why the temporal stage did not trust the frame's own solve.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected: Option<String>,
+}
+
+impl FrameRecord {
+    /// The frame's own solve (never the temporal stage's infill).
+    pub fn solved_params(&self) -> Option<&ParamsRecord> {
+        self.params.as_ref()
+    }
 }
 
 /// The run directory.
@@ -175,22 +191,34 @@ pub fn track_of(
     pick: impl Fn(&FrameRecord) -> Option<&ParamsRecord>,
     with_expression: bool,
 ) -> Track {
-    let frames = records
+    let picked: BTreeMap<i64, ParamsRecord> = records
         .iter()
-        .filter_map(|(f, r)| {
-            let p = pick(r)?;
-            let params = p.params();
-            Some((
+        .filter_map(|(f, r)| pick(r).map(|p| (*f, p.clone())))
+        .collect();
+    track_of_params(&picked, source, with_expression)
+}
+
+/// A track of per-frame parameters.
+pub fn track_of_params(
+    params: &BTreeMap<i64, ParamsRecord>,
+    source: &Path,
+    with_expression: bool,
+) -> Track {
+    let frames = params
+        .iter()
+        .map(|(f, p)| {
+            let rig = p.params();
+            (
                 *f,
                 TrackFrame {
-                    pose: params.pose,
-                    jaw: with_expression.then_some(params.jaw),
+                    pose: rig.pose,
+                    jaw: with_expression.then_some(rig.jaw),
                     weights: with_expression.then(|| p.weights.clone()),
                     occluded: None,
                     fast_turn: None,
                     relit: None,
                 },
-            ))
+            )
         })
         .collect();
     Track {
@@ -199,10 +227,10 @@ pub fn track_of(
     }
 }
 
-/// `weights.csv`: one row per solved frame, the jaw and every blendshape curve.
-pub fn weights_csv(records: &BTreeMap<i64, FrameRecord>) -> String {
+/// `weights.csv`: one row per frame, the jaw and every blendshape curve.
+pub fn weights_csv(params: &BTreeMap<i64, ParamsRecord>) -> String {
     let mut out = String::new();
-    let Some(first) = records.values().find_map(|r| r.params.as_ref()) else {
+    let Some(first) = params.values().next() else {
         return "frame\n".into();
     };
     out.push_str("frame,jaw_rx,jaw_ry,jaw_rz,jaw_tx,jaw_ty,jaw_tz");
@@ -211,8 +239,7 @@ pub fn weights_csv(records: &BTreeMap<i64, FrameRecord>) -> String {
         out.push_str(name);
     }
     out.push('\n');
-    for (f, r) in records {
-        let Some(p) = &r.params else { continue };
+    for (f, p) in params {
         out.push_str(&f.to_string());
         for v in p.jaw_rotation_xyz_rad.iter().chain(&p.jaw_translation_m) {
             out.push_str(&format!(",{v}"));
@@ -225,29 +252,39 @@ pub fn weights_csv(records: &BTreeMap<i64, FrameRecord>) -> String {
     out
 }
 
-/// Writes `solved.json`, `solved.chan`, `weights.csv` and `baseline_pnp.json` from the frame
-/// records. Deterministic: the same records give the same bytes.
+/// Writes one track of per-frame parameters as `RUN/NAME` (`matchmove.json`'s format).
+pub fn write_track_file(
+    run: &RunDir,
+    name: &str,
+    params: &BTreeMap<i64, ParamsRecord>,
+) -> Result<(), PipelineError> {
+    let path = run.root.join(name);
+    write_atomic(
+        &path,
+        json_text(&track_of_params(params, &path, true)).as_bytes(),
+    )
+}
+
+/// Writes `solved.json`, `solved.chan` and `weights.csv` from `solved` (the temporal stage's
+/// result) and `baseline_pnp.json` from the frame records. Deterministic: the same inputs
+/// give the same bytes.
 pub fn write_tracks(
     run: &RunDir,
     records: &BTreeMap<i64, FrameRecord>,
+    solved: &BTreeMap<i64, ParamsRecord>,
 ) -> Result<(), PipelineError> {
-    let solved = track_of(
-        records,
-        &run.root.join("solved.json"),
-        |r| r.params.as_ref(),
-        true,
-    );
-    if solved.frames.is_empty() {
+    let track = track_of_params(solved, &run.root.join("solved.json"), true);
+    if track.frames.is_empty() {
         return Err(PipelineError::Invalid(format!(
             "no frame of {} was solved; see its frames/*.json for the reasons",
             run.root.display()
         )));
     }
-    write_atomic(&run.root.join("solved.json"), json_text(&solved).as_bytes())?;
-    write_atomic(&run.root.join("solved.chan"), chan_text(&solved).as_bytes())?;
+    write_atomic(&run.root.join("solved.json"), json_text(&track).as_bytes())?;
+    write_atomic(&run.root.join("solved.chan"), chan_text(&track).as_bytes())?;
     write_atomic(
         &run.root.join("weights.csv"),
-        weights_csv(records).as_bytes(),
+        weights_csv(solved).as_bytes(),
     )?;
     let pnp = track_of(
         records,
@@ -287,6 +324,9 @@ mod tests {
             pnp: None,
             pnp_median_px: None,
             stages: vec![],
+            infilled: false,
+            infilled_params: None,
+            rejected: None,
         };
         run.write_frame(&rec).unwrap();
         let back = run.read_frame(7).unwrap().unwrap();
@@ -296,8 +336,10 @@ mod tests {
         let e = run.read_frame(8).unwrap_err().to_string();
         assert!(e.contains("0008.json"), "{e}");
         let mut records = BTreeMap::new();
-        records.insert(7, rec);
-        write_tracks(&run, &records).unwrap();
+        records.insert(7, rec.clone());
+        let solved: BTreeMap<i64, ParamsRecord> =
+            [(7, rec.params.clone().unwrap())].into_iter().collect();
+        write_tracks(&run, &records, &solved).unwrap();
         let csv = std::fs::read_to_string(dir.path().join("weights.csv")).unwrap();
         assert_eq!(csv.lines().nth(1).unwrap(), "7,0,0,0,0,0,0,0.25");
         let track = crate::report::track::read_json(&dir.path().join("solved.json")).unwrap();
