@@ -51,7 +51,8 @@ pub struct TemporalOptions {
     #[arg(long)]
     pub infill_sweeps: Option<usize>,
     /// How solved.json's head track is refined over time: none, average (three-frame),
-    /// quadratic (a local quadratic fit), plate-flow or hybrid [default: average].
+    /// quadratic (a local quadratic fit), plate-flow, hybrid (average, then plate flow) or
+    /// plate-flow-average (plate flow, then average) [default: plate-flow-average].
     #[arg(long)]
     pub refine: Option<Refinement>,
     /// Frames either side of a frame in the quadratic fit [default: 3].
@@ -68,6 +69,10 @@ pub struct TemporalOptions {
     /// instead of Gauss-Seidel.
     #[arg(long)]
     pub jacobi: bool,
+    /// Fit each solved frame's jaw and blendshape weights again to its landmarks with the
+    /// refined head held (Bao et al. App. A.1).
+    #[arg(long)]
+    pub reestimate: bool,
 }
 
 impl TemporalOptions {
@@ -75,6 +80,7 @@ impl TemporalOptions {
         let mut t = TemporalSettings {
             infill: !self.no_infill,
             gauss_seidel: !self.jacobi,
+            reestimate_expression: self.reestimate,
             ..Default::default()
         };
         if let Some(n) = self.infill_sweeps {

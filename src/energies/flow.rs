@@ -53,6 +53,11 @@ pub struct FlowOptions {
     /// Points whose start or end lies nearer the image border than this (pixels) are left
     /// out: flow engines are least reliable there.
     pub border_px: f64,
+    /// Only triangles whose vertices all have a jaw skinning weight at most this (1: every
+    /// triangle): below 1, the points move with the head alone, which is what a fit of the
+    /// head pose should see when the jaw's own motion is not known (an infilled frame, whose
+    /// lower face a hand may hide while its flow follows the hand).
+    pub max_jaw_weight: f64,
 }
 
 impl Default for FlowOptions {
@@ -64,6 +69,7 @@ impl Default for FlowOptions {
             depth_tolerance_m: 0.003,
             max_inconsistency_px: 0.75,
             border_px: 4.0,
+            max_jaw_weight: 1.0,
         }
     }
 }
@@ -155,6 +161,7 @@ impl FlowBlock {
             && positive(o.max_inconsistency_px)
             && o.depth_tolerance_m > 0.0
             && o.border_px >= 0.0
+            && (0.0..=1.0).contains(&o.max_jaw_weight)
             && o.min_cos.is_finite();
         if !valid {
             return Err(invalid(format!("invalid flow options {o:?}")));
@@ -182,9 +189,16 @@ impl FlowBlock {
                 && q.y <= camera.height as f64 - 1.0 - o.border_px
         };
         let mut points = Vec::new();
+        let jaw = &rig.jaw().weights;
         for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
             for t in part.triangles.clone() {
                 let tri = mesh.triangles[t];
+                if tri
+                    .iter()
+                    .any(|&i| jaw.get(i as usize).copied().unwrap_or(0.0) > o.max_jaw_weight)
+                {
+                    continue;
+                }
                 let v = tri.map(|i| mesh.positions[i as usize]);
                 let normal = (v[1] - v[0]).cross(&(v[2] - v[0]));
                 let centroid = (v[0] + v[1] + v[2]) / 3.0;
@@ -594,6 +608,21 @@ mod tests {
             .unwrap()
             .num_points();
         assert!(some < all && some > 0, "{some} of {all}");
+        // Points that move with the jaw left out: fewer, none of them on the jaw.
+        let rigid = FlowOptions {
+            max_jaw_weight: 0.0,
+            ..Default::default()
+        };
+        let upper = make(&forward, &backward, &rigid).unwrap();
+        assert!(upper.num_points() < all && upper.num_points() > 50);
+        let jaw = &rig.jaw().weights;
+        let tris = rig.triangles();
+        assert!(
+            upper
+                .points
+                .iter()
+                .all(|p| tris[p.triangle].iter().all(|&i| jaw[i as usize] == 0.0))
+        );
         let e = make(
             &FlowField::zeros(10, 10),
             &backward,

@@ -1078,6 +1078,8 @@ struct TemporalSummary {
     check_seconds: f64,
     infill_seconds: f64,
     refine_seconds: f64,
+    /// Expression re-estimated with the refined head held.
+    reestimate_seconds: f64,
     refine_seconds_per_frame: f64,
 }
 
@@ -1208,7 +1210,9 @@ fn temporal_stage(
     let bar = (progress
         && matches!(
             settings.refinement,
-            temporal::Refinement::PlateFlow | temporal::Refinement::Hybrid
+            temporal::Refinement::PlateFlow
+                | temporal::Refinement::Hybrid
+                | temporal::Refinement::PlateFlowAverage
         ))
     .then(|| {
         crate::progress::bar(
@@ -1217,7 +1221,12 @@ fn temporal_stage(
         )
     });
     let refined = match (settings.refinement, &flow_solver) {
-        (temporal::Refinement::PlateFlow | temporal::Refinement::Hybrid, None) => {
+        (
+            temporal::Refinement::PlateFlow
+            | temporal::Refinement::Hybrid
+            | temporal::Refinement::PlateFlowAverage,
+            None,
+        ) => {
             summary.skipped =
                 Some("plate-flow refinement needs every frame of the shoot finished".into());
             unrefined.clone()
@@ -1233,6 +1242,14 @@ fn temporal_stage(
     }
     summary.refine_seconds = started.elapsed().as_secs_f64();
     summary.refine_seconds_per_frame = summary.refine_seconds / unrefined.len().max(1) as f64;
+    let mut refined = refined;
+    if settings.reestimate_expression && settings.refinement != temporal::Refinement::None {
+        if let Some(ctx) = ctx {
+            let started = Instant::now();
+            reestimate_expression(ctx, run, &solved, &mut refined, progress)?;
+            summary.reestimate_seconds = started.elapsed().as_secs_f64();
+        }
+    }
     let to_records = |m: &BTreeMap<i64, RigParams>| -> BTreeMap<i64, ParamsRecord> {
         m.iter()
             .map(|(f, p)| (*f, ParamsRecord::new(p, &names)))
@@ -1248,6 +1265,38 @@ fn temporal_stage(
         },
         summary,
     ))
+}
+
+/// Bao et al. App. A.1: the jaw and blendshape weights of every frame with its own solve
+/// fitted again to its landmarks with the refined head pose held (the expression stage's
+/// weights, without its head). Infilled frames keep theirs: they have no landmarks.
+fn reestimate_expression(
+    ctx: &Context,
+    run: &RunDir,
+    solved: &BTreeMap<i64, RigParams>,
+    refined: &mut BTreeMap<i64, RigParams>,
+    progress: bool,
+) -> Result<(), PipelineError> {
+    let appearances = appearance_for_run(ctx, run)?;
+    let schedule = [stages::reestimation_stage()];
+    let bar = progress.then(|| crate::progress::bar(solved.len() as u64, "expression"));
+    for f in solved.keys() {
+        let Some(start) = refined.get(f).cloned() else {
+            continue;
+        };
+        let (views, _) = frame_views(ctx, *f, &appearances)?;
+        if !views.is_empty() {
+            let (params, _) = ctx.solver.solve(&views, &start, &schedule, |_| {})?;
+            refined.insert(*f, params);
+        }
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    Ok(())
 }
 
 /// The tracks the temporal stage assembles.

@@ -310,6 +310,16 @@ pub fn warm_rigid_stage() -> Stage {
     stage("rigid", &[Rotation, Translation], 0.0, 1.0, 0.5, false, 6)
 }
 
+/// The expression stage with the head held (the temporal stage's re-estimation after the head
+/// track is refined, Bao et al. App. A.1).
+pub fn reestimation_stage() -> Stage {
+    let mut s = expression_stage();
+    s.name = "reestimate_expression".into();
+    s.free.retain(|b| !matches!(b, Rotation | Translation));
+    s.pose_prior = false;
+    s
+}
+
 fn expression_stage() -> Stage {
     stage(
         "expression",

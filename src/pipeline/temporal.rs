@@ -4,9 +4,11 @@
 //!
 //! - Infill: a gap between solved frames `a` and `b` starts from the interpolation of `a` and
 //!   `b` and is swept from `a` forward, then from `b` backward (and so on, `infill_sweeps`
-//!   times); each frame's head pose and jaw opening are fitted to [`FlowBlock`]s from its
-//!   neighbours (held at their current values), one per camera and neighbour. A gap at the
-//!   shoot's start or end is swept from its one solved side only.
+//!   times); each frame's head pose is fitted to [`FlowBlock`]s from its neighbours (held at
+//!   their current values), one per camera and neighbour, on the skin that moves with the head
+//!   alone; the jaw and the weights keep the interpolation (a hand over the lower face moves
+//!   with the head, so the flow there says nothing of the jaw). A gap at the shoot's start or
+//!   end is swept from its one solved side only.
 //! - Interpolation: the same gaps filled by slerp of the rotation and linear interpolation of
 //!   the rest (`interpolated.json`, the paper's Fig. 9 comparison).
 //! - Refinement of the head pose: three-frame averaging (Markley et al.'s quaternion average
@@ -46,8 +48,10 @@ pub enum Refinement {
     Quadratic,
     /// Plate-flow smoothing of the head pose.
     PlateFlow,
-    /// Averaging, then plate-flow smoothing tied to the average.
+    /// Averaging, then plate-flow smoothing (the paper's hybrid).
     Hybrid,
+    /// Plate-flow smoothing, then averaging: the flow's accuracy, then the average's calm.
+    PlateFlowAverage,
 }
 
 impl std::str::FromStr for Refinement {
@@ -59,8 +63,9 @@ impl std::str::FromStr for Refinement {
             "quadratic" => Ok(Self::Quadratic),
             "plate-flow" => Ok(Self::PlateFlow),
             "hybrid" => Ok(Self::Hybrid),
+            "plate-flow-average" => Ok(Self::PlateFlowAverage),
             _ => Err(format!(
-                "unknown refinement '{s}' (none, average, quadratic, plate-flow, hybrid)"
+                "unknown refinement '{s}' (none, average, quadratic, plate-flow, hybrid, plate-flow-average)"
             )),
         }
     }
@@ -97,6 +102,11 @@ pub struct TemporalSettings {
     pub reject_outliers: bool,
     pub reject_min_px: f64,
     pub reject_factor: f64,
+    /// After refinement, fit each solved frame's jaw and blendshape weights again with the
+    /// refined head held (App. A.1). Off by default: on the 36-frame shoots of
+    /// docs/accuracy.md it moved the median jaw error by -0.02 and +0.04 deg for about a
+    /// second a frame.
+    pub reestimate_expression: bool,
 }
 
 /// The flow blocks' point spacing and residual scale.
@@ -105,6 +115,9 @@ pub struct FlowSettings {
     pub spacing_px: f64,
     pub sigma_px: f64,
     pub max_inconsistency_px: f64,
+    /// Points on triangles with a jaw weight above this are left out of the head-pose fits
+    /// (infill and plate-flow refinement; see `FlowOptions::max_jaw_weight`).
+    pub max_jaw_weight: f64,
 }
 
 impl Default for TemporalSettings {
@@ -113,7 +126,7 @@ impl Default for TemporalSettings {
         Self {
             infill: true,
             infill_sweeps: 2,
-            refinement: Refinement::Average,
+            refinement: Refinement::PlateFlowAverage,
             refine_half_width: 3,
             motion_limit_sigmas: 3.0,
             refine_sweeps: 2,
@@ -123,10 +136,12 @@ impl Default for TemporalSettings {
                 spacing_px: f.spacing_px,
                 sigma_px: f.sigma_px,
                 max_inconsistency_px: f.max_inconsistency_px,
+                max_jaw_weight: 0.05,
             },
             reject_outliers: true,
             reject_min_px: 3.0,
             reject_factor: 4.0,
+            reestimate_expression: false,
         }
     }
 }
@@ -387,9 +402,10 @@ pub struct FlowSolver<'a> {
 /// Which of a frame's parameters a flow fit frees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FlowFit {
-    /// Head pose and jaw opening (infill).
+    /// Head pose and jaw opening, on every skin point.
     PoseAndJaw,
-    /// The head pose only (refinement).
+    /// The head pose only, on the points that move with the head alone (infill, whose jaw
+    /// is interpolated, and refinement).
     Pose,
 }
 
@@ -397,6 +413,7 @@ impl FlowSolver<'_> {
     /// One flow block per camera from neighbour `n` (at `from`) to `frame`, over `blocks` of
     /// `frame`'s parameters with `base` for the rest; cameras without a consistent flow are
     /// left out (logged).
+    #[allow(clippy::too_many_arguments)]
     fn blocks(
         &self,
         frame: i64,
@@ -404,12 +421,14 @@ impl FlowSolver<'_> {
         from: &RigParams,
         blocks: &RigBlocks,
         base: &RigParams,
+        max_jaw_weight: f64,
     ) -> Result<Vec<FlowBlock>, PipelineError> {
         let s = self.settings;
         let options = FlowOptions {
             spacing_px: s.flow.spacing_px,
             sigma_px: s.flow.sigma_px,
             max_inconsistency_px: s.flow.max_inconsistency_px,
+            max_jaw_weight,
             ..Default::default()
         };
         let mut out = Vec::new();
@@ -447,7 +466,7 @@ impl FlowSolver<'_> {
         from: &RigParams,
     ) -> Result<Option<f64>, PipelineError> {
         let mut errors = Vec::new();
-        for block in self.blocks(frame, n, from, &RigBlocks::rigid(), params)? {
+        for block in self.blocks(frame, n, from, &RigBlocks::rigid(), params, 1.0)? {
             errors.extend(block.point_errors_px(params)?);
         }
         if errors.is_empty() {
@@ -535,7 +554,11 @@ impl FlowSolver<'_> {
         let s = self.settings;
         let mut added = 0;
         for &(n, from) in neighbours {
-            for block in self.blocks(frame, n, from, &blocks, start)? {
+            let jaw_limit = match fit {
+                FlowFit::Pose => s.flow.max_jaw_weight,
+                FlowFit::PoseAndJaw => 1.0,
+            };
+            for block in self.blocks(frame, n, from, &blocks, start, jaw_limit)? {
                 problem
                     .add_residual_block(
                         block.with_point_loss(Loss::Huber(s.flow_huber)),
@@ -609,7 +632,7 @@ impl FlowSolver<'_> {
                         continue;
                     };
                     let refs: Vec<(i64, &RigParams)> = nbrs.iter().map(|(n, p)| (*n, p)).collect();
-                    let fitted = self.fit(f, &start, &refs, FlowFit::PoseAndJaw)?;
+                    let fitted = self.fit(f, &start, &refs, FlowFit::Pose)?;
                     estimate.insert(f, fitted);
                     visited.insert(f);
                     on_frame();
@@ -685,18 +708,31 @@ pub fn refine(
         flow.ok_or_else(|| PipelineError::Invalid("plate-flow refinement needs the plates".into()))
     };
     let steady = steady_frames(track, settings.motion_limit_sigmas);
+    // Each averaging sweep reaches one frame further: after n sweeps a frame depends on the
+    // frames within n of it, so only frames whose n - 1 neighbours each side are steady too are
+    // averaged (the next sweep would carry a fast frame's lag into them).
+    let reach = settings.refine_sweeps.max(1) as i64 - 1;
+    let steady: std::collections::BTreeSet<i64> = steady
+        .iter()
+        .copied()
+        .filter(|f| {
+            (-reach..=reach).all(|k| !track.contains_key(&(f + k)) || steady.contains(&(f + k)))
+        })
+        .collect();
+    let average = |track: &BTreeMap<i64, RigParams>| {
+        let mut out = track.clone();
+        for _ in 0..settings.refine_sweeps.max(1) {
+            out = average_poses(&out, &steady);
+        }
+        out
+    };
     match settings.refinement {
         Refinement::None => Ok(track.clone()),
-        Refinement::Average => {
-            let mut out = track.clone();
-            for _ in 0..settings.refine_sweeps.max(1) {
-                out = average_poses(&out, &steady);
-            }
-            Ok(out)
-        }
+        Refinement::Average => Ok(average(track)),
         Refinement::Quadratic => Ok(quadratic_poses(track, settings.refine_half_width, &steady)),
         Refinement::PlateFlow => need()?.smooth(track, on_frame),
-        Refinement::Hybrid => need()?.smooth(&average_poses(track, &steady), on_frame),
+        Refinement::Hybrid => need()?.smooth(&average(track), on_frame),
+        Refinement::PlateFlowAverage => Ok(average(&need()?.smooth(track, on_frame)?)),
     }
 }
 
@@ -902,5 +938,24 @@ mod tests {
         assert_ne!(avg[&5], track[&5]);
         // Limit 0: every frame is smoothed.
         assert_eq!(steady_frames(&track, 0.0).len(), track.len());
+        // Two sweeps reach two frames: the turn's neighbours are kept too.
+        let settings = TemporalSettings {
+            refinement: Refinement::Average,
+            refine_sweeps: 2,
+            ..Default::default()
+        };
+        let refined = refine(&track, &settings, None, || {}).unwrap();
+        for f in 9..=13 {
+            assert_eq!(refined[&f], track[&f], "frame {f} is next to the turn");
+        }
+        assert_ne!(refined[&5], track[&5]);
+        let flow = TemporalSettings {
+            refinement: Refinement::PlateFlowAverage,
+            ..Default::default()
+        };
+        assert!(
+            refine(&track, &flow, None, || {}).is_err(),
+            "needs the plates"
+        );
     }
 }
