@@ -1243,12 +1243,13 @@ fn temporal_stage(
     summary.refine_seconds = started.elapsed().as_secs_f64();
     summary.refine_seconds_per_frame = summary.refine_seconds / unrefined.len().max(1) as f64;
     let mut refined = refined;
-    if settings.reestimate_expression && settings.refinement != temporal::Refinement::None {
-        if let Some(ctx) = ctx {
-            let started = Instant::now();
-            reestimate_expression(ctx, run, &solved, &mut refined, progress)?;
-            summary.reestimate_seconds = started.elapsed().as_secs_f64();
-        }
+    if settings.reestimate_expression
+        && settings.refinement != temporal::Refinement::None
+        && let Some(ctx) = ctx
+    {
+        let started = Instant::now();
+        reestimate_expression(ctx, run, &solved, &mut refined, progress)?;
+        summary.reestimate_seconds = started.elapsed().as_secs_f64();
     }
     let to_records = |m: &BTreeMap<i64, RigParams>| -> BTreeMap<i64, ParamsRecord> {
         m.iter()
