@@ -274,6 +274,8 @@ fn demo_writes_its_files() {
         assert!(out.contains(f), "{f} not reported");
     }
     assert!(out.contains("baseline"));
+    assert!(out.contains("temporal stage: frames infilled"), "{out}");
+    assert!(dir.join("run/unrefined.json").is_file());
     // The calibration report page, and where it is said last.
     let page = dir.join("calib-report/report.html");
     assert!(page.is_file() && dir.join("calib-report/report.json").is_file());

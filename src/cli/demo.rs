@@ -107,17 +107,22 @@ fn solve_demo(dir: &Path, frames: u32, seed: u64) -> anyhow::Result<()> {
     let solved = run.join("solved.json");
     let pnp = run.join("baseline_pnp.json");
     say!(
-        "== facesolve report --shoot {} --solved {} --baseline {}",
+        "== facesolve report --shoot {} --solved {} --solved {} --baseline {}",
         manifest.display(),
         solved.display(),
+        run.join("unrefined.json").display(),
         pnp.display()
     );
+    // The refined track first (the headline), the unrefined one beside it.
+    let unrefined = run.join("unrefined.json");
     facesolve(&[
         &os("report"),
         &os("--shoot"),
         manifest.as_os_str(),
         &os("--solved"),
         solved.as_os_str(),
+        &os("--solved"),
+        unrefined.as_os_str(),
         &os("--baseline"),
         pnp.as_os_str(),
         &os("--out"),
@@ -139,6 +144,18 @@ fn solve_demo(dir: &Path, frames: u32, seed: u64) -> anyhow::Result<()> {
     say!("  deep-energy solve: {solve}");
     say!("  PnP baseline:      {baseline}");
     say!("  artist matchmove:  {artist}");
+    let run_json = run.join("run.json");
+    let temporal: serde_json::Value = std::fs::read_to_string(&run_json)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .map(|v: serde_json::Value| v["temporal"].clone())
+        .unwrap_or_default();
+    say!(
+        "  temporal stage: frames infilled {}, rejected {}, refinement {}",
+        temporal["infilled"],
+        temporal["rejected"],
+        temporal["settings"]["refinement"]
+    );
     say!("  report: {}", report.join("report.html").display());
     say!("  overlays: {}", run.join("overlays").display());
     say!();

@@ -127,9 +127,102 @@ pub struct Comparison {
     pub occluded: Option<MetricSummaries>,
     /// Only when a track carries fast-turn flags: the frames of the fast head turn.
     pub fast_turn: Option<MetricSummaries>,
+    /// Frame-to-frame jitter over every common frame, and over the visible ones (with
+    /// occlusion flags).
+    pub jitter: Jitter,
+    pub jitter_visible: Option<Jitter>,
     /// The solved poses after alignment, per common frame (for plotting).
     #[serde(skip)]
     pub aligned_solved: Vec<(i64, Pose)>,
+}
+
+/// Jitter: the RMS, over every three consecutive frames, of a curve's second difference
+/// `x(f-1) - 2 x(f) + x(f+1)` (its norm for vectors), for the solved track, the reference and
+/// the error between them. Rotations as rotation vectors (the second difference of a rotation
+/// is that of its frame-to-frame rotation vectors), degrees; translations millimetres; the jaw's
+/// rotation degrees; weights in weight units (RMS over the shared weights). `None` where a
+/// curve has no triple of consecutive frames.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Jitter {
+    pub triples: usize,
+    pub solved_rotation_deg: Option<f64>,
+    pub solved_translation_mm: Option<f64>,
+    pub solved_jaw_rotation_deg: Option<f64>,
+    pub solved_weights: Option<f64>,
+    pub reference_rotation_deg: Option<f64>,
+    pub reference_translation_mm: Option<f64>,
+    /// Of the error vectors (`rotation_axis_deg`, `translation_axis_mm` of each frame).
+    pub error_rotation_deg: Option<f64>,
+    pub error_translation_mm: Option<f64>,
+}
+
+fn rms(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt())
+}
+
+fn rotation_second_difference(a: &Pose, b: &Pose, c: &Pose) -> f64 {
+    let q = |p: &Pose| p.rotation.to_quaternion();
+    let back = (q(a).inverse() * q(b)).scaled_axis();
+    let ahead = (q(b).inverse() * q(c)).scaled_axis();
+    (ahead - back).norm().to_degrees()
+}
+
+impl Jitter {
+    /// Over the triples of consecutive frames among `frames` (errors, in frame order) whose
+    /// middle frame `keep` accepts, all three in both tracks.
+    fn of(
+        reference: &Track,
+        solved: &Track,
+        frames: &[FrameError],
+        keep: impl Fn(&FrameError) -> bool,
+    ) -> Self {
+        let mut j = Jitter::default();
+        let (mut sr, mut st, mut sj, mut sw, mut rr, mut rt, mut er, mut et) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        for w in frames.windows(3) {
+            let [a, b, c] = [&w[0], &w[1], &w[2]];
+            if a.frame + 1 != b.frame || b.frame + 1 != c.frame || !keep(a) || !keep(b) || !keep(c)
+            {
+                continue;
+            }
+            j.triples += 1;
+            let s3 = [a, b, c].map(|e| &solved.frames[&e.frame]);
+            let r3 = [a, b, c].map(|e| &reference.frames[&e.frame]);
+            sr.push(rotation_second_difference(&s3[0].pose, &s3[1].pose, &s3[2].pose));
+            rr.push(rotation_second_difference(&r3[0].pose, &r3[1].pose, &r3[2].pose));
+            let d2 = |x: [nalgebra::Vector3<f64>; 3]| (x[0] - 2.0 * x[1] + x[2]).norm();
+            st.push(d2(s3.map(|f| f.pose.translation)) * 1e3);
+            rt.push(d2(r3.map(|f| f.pose.translation)) * 1e3);
+            if let [Some(j0), Some(j1), Some(j2)] = s3.map(|f| f.jaw.as_ref()) {
+                let p = |jaw: &crate::rig::JawPose| Pose {
+                    rotation: jaw.rotation,
+                    translation: nalgebra::Vector3::zeros(),
+                };
+                sj.push(rotation_second_difference(&p(j0), &p(j1), &p(j2)));
+            }
+            if let [Some(w0), Some(w1), Some(w2)] = s3.map(|f| f.weights.as_ref()) {
+                let n = w0.len().min(w1.len()).min(w2.len());
+                if n > 0 {
+                    let sq: f64 = (0..n)
+                        .map(|i| (w0[i].1 - 2.0 * w1[i].1 + w2[i].1).powi(2))
+                        .sum();
+                    sw.push((sq / n as f64).sqrt());
+                }
+            }
+            let v = |x: [f64; 3]| nalgebra::Vector3::from(x);
+            er.push(d2([a, b, c].map(|e| v(e.rotation_axis_deg))));
+            et.push(d2([a, b, c].map(|e| v(e.translation_axis_mm))));
+        }
+        j.solved_rotation_deg = rms(&sr);
+        j.solved_translation_mm = rms(&st);
+        j.solved_jaw_rotation_deg = rms(&sj);
+        j.solved_weights = rms(&sw);
+        j.reference_rotation_deg = rms(&rr);
+        j.reference_translation_mm = rms(&rt);
+        j.error_rotation_deg = rms(&er);
+        j.error_translation_mm = rms(&et);
+        j
+    }
 }
 
 fn isometry(p: &Pose) -> Isometry3<f64> {
@@ -272,7 +365,12 @@ pub fn compare(
         aligned_solved.push((f, pose(&s_iso)));
     }
     let with_flags = reference.has_occlusion() || solved.has_occlusion();
+    let jitter = Jitter::of(reference, solved, &frames, |_| true);
+    let jitter_visible =
+        with_flags.then(|| Jitter::of(reference, solved, &frames, |e| !e.occluded));
     Ok(Comparison {
+        jitter,
+        jitter_visible,
         alignment: options.alignment,
         num_points: options.points.len(),
         all: MetricSummaries::of(frames.iter()),
@@ -564,5 +662,43 @@ mod tests {
         )
         .unwrap();
         assert!(scene.frames[3].translation_mm > 1.0);
+    }
+
+    #[test]
+    fn jitter_is_the_rms_second_difference_and_a_steady_turn_has_none() {
+        // The reference turns 1 deg a frame and slides 1 mm a frame: no second difference.
+        // The solve adds +-0.2 deg of yaw and +-0.5 mm of x, alternating, on frames 1-6;
+        // frame 4 is occluded.
+        let at = |f: i64, d: f64, t: f64, o: Option<bool>| {
+            (
+                f,
+                pose(0.1, (f as f64 + d).to_radians(), 0.0, [0.001 * f as f64 + t, 0.0, 1.0]),
+                o,
+            )
+        };
+        let reference = track(
+            "r",
+            &(1..=6).map(|f| at(f, 0.0, 0.0, None)).collect::<Vec<_>>(),
+        );
+        let sign = |f: i64| if f % 2 == 0 { 1.0 } else { -1.0 };
+        let solved = track(
+            "s",
+            &(1..=6)
+                .map(|f| at(f, 0.2 * sign(f), 5e-4 * sign(f), (f == 4).then_some(true)))
+                .collect::<Vec<_>>(),
+        );
+        let c = compare(&reference, &solved, &CompareOptions::default()).unwrap();
+        let j = &c.jitter;
+        assert_eq!(j.triples, 4);
+        assert!(j.reference_rotation_deg.unwrap() < 1e-9);
+        assert!(j.reference_translation_mm.unwrap() < 1e-9);
+        // An alternating +-a has second differences of 4a.
+        assert!((j.solved_rotation_deg.unwrap() - 0.8).abs() < 1e-3, "{j:?}");
+        assert!((j.error_rotation_deg.unwrap() - 0.8).abs() < 1e-3, "{j:?}");
+        assert!((j.solved_translation_mm.unwrap() - 2.0).abs() < 1e-6, "{j:?}");
+        assert!((j.error_translation_mm.unwrap() - 2.0).abs() < 1e-6, "{j:?}");
+        assert!(j.solved_jaw_rotation_deg.is_none());
+        // Without frame 4 no three consecutive visible frames are left but 1-3.
+        assert_eq!(c.jitter_visible.as_ref().unwrap().triples, 1);
     }
 }

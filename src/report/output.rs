@@ -169,6 +169,32 @@ fn table(s: &mut String, c: &Comparison) {
     if let Some(f) = &c.fast_turn {
         rows(s, "fast turn", f);
     }
+    jitter_table(s, c);
+}
+
+/// Frame-to-frame jitter (RMS second differences) of the solved and reference curves and of
+/// their error.
+fn jitter_table(s: &mut String, c: &Comparison) {
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    s.push_str("\n| frames | triples | jitter: rotation, solved / reference / error (deg) | translation, solved / reference / error (mm) | jaw rotation, solved (deg) | weights, solved |\n");
+    s.push_str("|---|---:|---|---|---:|---:|\n");
+    let sets = std::iter::once(("all", &c.jitter)).chain(c.jitter_visible.iter().map(|j| ("visible", j)));
+    for (set, j) in sets {
+        writeln!(
+            s,
+            "| {set} | {} | {} / {} / {} | {} / {} / {} | {} | {} |",
+            j.triples,
+            f(j.solved_rotation_deg),
+            f(j.reference_rotation_deg),
+            f(j.error_rotation_deg),
+            f(j.solved_translation_mm),
+            f(j.reference_translation_mm),
+            f(j.error_translation_mm),
+            f(j.solved_jaw_rotation_deg),
+            f(j.solved_weights),
+        )
+        .expect("writing to a String");
+    }
 }
 
 fn rows(s: &mut String, set: &str, m: &MetricSummaries) {
