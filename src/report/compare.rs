@@ -177,8 +177,16 @@ impl Jitter {
         keep: impl Fn(&FrameError) -> bool,
     ) -> Self {
         let mut j = Jitter::default();
-        let (mut sr, mut st, mut sj, mut sw, mut rr, mut rt, mut er, mut et) =
-            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut sr, mut st, mut sj, mut sw, mut rr, mut rt, mut er, mut et) = (
+            vec![],
+            vec![],
+            vec![],
+            vec![],
+            vec![],
+            vec![],
+            vec![],
+            vec![],
+        );
         for w in frames.windows(3) {
             let [a, b, c] = [&w[0], &w[1], &w[2]];
             if a.frame + 1 != b.frame || b.frame + 1 != c.frame || !keep(a) || !keep(b) || !keep(c)
@@ -188,8 +196,16 @@ impl Jitter {
             j.triples += 1;
             let s3 = [a, b, c].map(|e| &solved.frames[&e.frame]);
             let r3 = [a, b, c].map(|e| &reference.frames[&e.frame]);
-            sr.push(rotation_second_difference(&s3[0].pose, &s3[1].pose, &s3[2].pose));
-            rr.push(rotation_second_difference(&r3[0].pose, &r3[1].pose, &r3[2].pose));
+            sr.push(rotation_second_difference(
+                &s3[0].pose,
+                &s3[1].pose,
+                &s3[2].pose,
+            ));
+            rr.push(rotation_second_difference(
+                &r3[0].pose,
+                &r3[1].pose,
+                &r3[2].pose,
+            ));
             let d2 = |x: [nalgebra::Vector3<f64>; 3]| (x[0] - 2.0 * x[1] + x[2]).norm();
             st.push(d2(s3.map(|f| f.pose.translation)) * 1e3);
             rt.push(d2(r3.map(|f| f.pose.translation)) * 1e3);
@@ -672,7 +688,12 @@ mod tests {
         let at = |f: i64, d: f64, t: f64, o: Option<bool>| {
             (
                 f,
-                pose(0.1, (f as f64 + d).to_radians(), 0.0, [0.001 * f as f64 + t, 0.0, 1.0]),
+                pose(
+                    0.1,
+                    (f as f64 + d).to_radians(),
+                    0.0,
+                    [0.001 * f as f64 + t, 0.0, 1.0],
+                ),
                 o,
             )
         };
@@ -695,8 +716,14 @@ mod tests {
         // An alternating +-a has second differences of 4a.
         assert!((j.solved_rotation_deg.unwrap() - 0.8).abs() < 1e-3, "{j:?}");
         assert!((j.error_rotation_deg.unwrap() - 0.8).abs() < 1e-3, "{j:?}");
-        assert!((j.solved_translation_mm.unwrap() - 2.0).abs() < 1e-6, "{j:?}");
-        assert!((j.error_translation_mm.unwrap() - 2.0).abs() < 1e-6, "{j:?}");
+        assert!(
+            (j.solved_translation_mm.unwrap() - 2.0).abs() < 1e-6,
+            "{j:?}"
+        );
+        assert!(
+            (j.error_translation_mm.unwrap() - 2.0).abs() < 1e-6,
+            "{j:?}"
+        );
         assert!(j.solved_jaw_rotation_deg.is_none());
         // Without frame 4 no three consecutive visible frames are left but 1-3.
         assert_eq!(c.jitter_visible.as_ref().unwrap().triples, 1);

@@ -178,7 +178,8 @@ fn jitter_table(s: &mut String, c: &Comparison) {
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
     s.push_str("\n| frames | triples | jitter: rotation, solved / reference / error (deg) | translation, solved / reference / error (mm) | jaw rotation, solved (deg) | weights, solved |\n");
     s.push_str("|---|---:|---|---|---:|---:|\n");
-    let sets = std::iter::once(("all", &c.jitter)).chain(c.jitter_visible.iter().map(|j| ("visible", j)));
+    let sets =
+        std::iter::once(("all", &c.jitter)).chain(c.jitter_visible.iter().map(|j| ("visible", j)));
     for (set, j) in sets {
         writeln!(
             s,
