@@ -7,6 +7,10 @@
 //! Not for: the solver or its tests' fixtures at run time (the solver reads a written shoot
 //! through `facesolve-cameras` and `facesolve::report::track`, never this crate), or real
 //! footage. The file formats it writes are `facesolve`'s (`report::track`, `ShootManifest`).
+//!
+//! Over 700 lines because the shoot writer (manifest, camera files, plates and truth, frame by
+//! frame) reads top to bottom in one place; the actor, cameras, performance, plates and truth
+//! have their own files.
 
 // Colour channels are fixed 3-loops indexing several arrays in lockstep.
 #![allow(clippy::needless_range_loop)]

@@ -10,6 +10,9 @@
 //!    epipolar series (two): a significant step names the moved camera and the frame; its
 //!    update is fitted over the frames on the bad side with the others held, and the search
 //!    repeats with the camera corrected there, so one moved camera does not implicate others.
+//!
+//! Over 700 lines because the four steps share the per-frame triangulation state and read in
+//! order; the correction fit and the result types have their own files.
 
 use facesolve_calib::{PinholeCamera, RigidTransform};
 

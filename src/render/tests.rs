@@ -1,5 +1,7 @@
 //! Renderer checks: closed forms (SH-lit sphere, textured quad), crops, and derivatives against
 //! central finite differences of the antialiased render and forward against reverse mode.
+//!
+//! Over 700 lines: tests only.
 
 use std::f64::consts::PI;
 

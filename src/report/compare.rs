@@ -3,6 +3,9 @@
 //! Both tracks map the head's rig frame to the reference camera's frame (docs/conventions.md,
 //! "Synthetic shoots"): `x_ref = R x_rig + t`. Errors are measured in that camera frame
 //! (docs/conventions.md, "Track errors").
+//!
+//! Over 700 lines because its unit tests (about 320 lines) use the private helpers; the
+//! comparison itself is about 410.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;

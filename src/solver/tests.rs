@@ -1,5 +1,7 @@
 //! Solver tests on problems built here: Powell, Rosenbrock, Freudenstein–Roth, bounds,
 //! constant blocks, weights, losses, random chains against a dense solve, rank deficiency.
+//!
+//! Over 700 lines: tests only.
 
 use super::*;
 
