@@ -3,9 +3,10 @@
 //! `rig::params`, never by index), the robust map that puts a loss inside a block's residuals,
 //! the block timing counters, and resampling the plate through a crop.
 
+use crate::mesh::{TriangleMesh, VertexTangents};
 use crate::networks::crop::FaceCrop;
 use crate::render::{Albedo, RenderOptions, ShLighting};
-use crate::rig::{ParamId, Rig, RigParams};
+use crate::rig::{ParamId, ParamSelection, Rig, RigError, RigParams};
 use crate::solver::Loss;
 
 /// How the rig is shaded when rendered for the energy. Lighting is in the reference frame, so
@@ -342,4 +343,24 @@ pub(crate) fn split_columns(
         jacobians.push(Some(block));
     }
     jacobians
+}
+
+/// A block's rig at its solver parameters (`parameters` applied to `base` through `blocks`): the
+/// posed mesh and, when any block is wanted, the vertex tangents of the wanted blocks'
+/// parameters (in block order, the Jacobian's columns).
+pub(crate) fn posed_rig(
+    rig: &Rig,
+    blocks: &RigBlocks,
+    base: &RigParams,
+    parameters: &[&[f64]],
+    want: &[bool],
+) -> Result<(TriangleMesh, Option<VertexTangents>), RigError> {
+    let mut p = base.clone();
+    blocks.apply(&mut p, parameters);
+    let selection = blocks.selected(want);
+    if selection.is_empty() {
+        return Ok((rig.evaluate(&p)?, None));
+    }
+    let (mesh, tangents) = rig.evaluate_with_tangents(&p, &ParamSelection(selection))?;
+    Ok((mesh, Some(tangents)))
 }

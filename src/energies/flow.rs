@@ -27,12 +27,12 @@ use nalgebra::{Vector2, Vector3};
 
 use super::EnergyError;
 use super::blocks::{
-    Appearance, RigBlocks, check_blocks, check_parameter_sizes, robust_map, split_columns,
-    triangle_grid,
+    Appearance, RigBlocks, check_blocks, check_parameter_sizes, posed_rig, robust_map,
+    split_columns, triangle_grid,
 };
 use crate::networks::flow::FlowField;
 use crate::render::{Background, MeshTopology, Renderer, Scene};
-use crate::rig::{ParamSelection, Rig, RigParams, Surface};
+use crate::rig::{Rig, RigParams, Surface};
 use crate::solver::{CostError, CostFunction, Loss};
 
 /// How the block picks and weighs its points.
@@ -323,19 +323,9 @@ impl FlowBlock {
             message,
         };
         check_parameter_sizes(&self.sizes, parameters, want).map_err(invalid)?;
-        let mut p = self.base.clone();
-        self.blocks.apply(&mut p, parameters);
-        let selection = self.blocks.selected(want);
         let rig_err = |e: crate::rig::RigError| invalid(e.to_string());
-        let (mesh, tangents) = if selection.is_empty() {
-            (self.rig.evaluate(&p).map_err(rig_err)?, None)
-        } else {
-            let (m, t) = self
-                .rig
-                .evaluate_with_tangents(&p, &ParamSelection(selection))
-                .map_err(rig_err)?;
-            (m, Some(t))
-        };
+        let (mesh, tangents) =
+            posed_rig(&self.rig, &self.blocks, &self.base, parameters, want).map_err(rig_err)?;
         let n_sel = tangents.as_ref().map_or(0, |t| t.len());
         let m = 2 * self.points.len();
         let mut residuals = vec![0.0; m];

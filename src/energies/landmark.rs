@@ -24,8 +24,8 @@ use facesolve_calib::PinholeCamera;
 
 use super::EnergyError;
 use super::blocks::{
-    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, resample_window,
-    robust_pair,
+    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, posed_rig,
+    resample_window, robust_pair,
 };
 use super::encode::{encode_render, encode_tangent};
 use super::observation::PlateObservation;
@@ -37,7 +37,7 @@ use crate::networks::landmarks::{
 use crate::render::{
     Background, MeshTopology, ParameterSet, Renderer, Scene, TangentImages, crop_camera,
 };
-use crate::rig::{ParamSelection, Rig, RigParams};
+use crate::rig::{Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
 use facesolve_cameras::LinearImage;
 
@@ -291,24 +291,14 @@ impl LandmarkBlock {
                 message,
             }
         })?;
-        let mut p = self.base.clone();
-        self.blocks.apply(&mut p, parameters);
-        let selection = self.blocks.selected(want);
         let rig_err = |source| EnergyError::Rig {
             camera: obs.camera.clone(),
             frame: obs.frame,
             source,
         };
         let rig_start = std::time::Instant::now();
-        let (mesh, tangents) = if selection.is_empty() {
-            (self.rig.evaluate(&p).map_err(rig_err)?, None)
-        } else {
-            let (m, t) = self
-                .rig
-                .evaluate_with_tangents(&p, &ParamSelection(selection))
-                .map_err(rig_err)?;
-            (m, Some(t))
-        };
+        let (mesh, tangents) =
+            posed_rig(&self.rig, &self.blocks, &self.base, parameters, want).map_err(rig_err)?;
         if let Some(t) = &self.times {
             t.add_render(rig_start);
         }

@@ -24,14 +24,14 @@ use facesolve_cameras::LinearImage;
 
 use super::EnergyError;
 use super::blocks::{
-    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, resample_window,
-    robust_map,
+    Appearance, EvalTimes, RigBlocks, check_blocks, check_parameter_sizes, posed_rig,
+    resample_window, robust_map,
 };
 use crate::networks::crop::FaceCrop;
 use crate::render::{
     Background, MeshTopology, ParameterSet, Renderer, RgbImage, Scene, TangentImages, crop_camera,
 };
-use crate::rig::{ParamSelection, Rig, RigParams};
+use crate::rig::{Rig, RigParams};
 use crate::solver::{CostError, CostFunction, Loss};
 
 /// The photometric energy of one camera at one frame as a solver residual block.
@@ -196,19 +196,9 @@ impl PhotometricBlock {
         };
         check_parameter_sizes(&self.sizes, parameters, want).map_err(invalid)?;
         let start = std::time::Instant::now();
-        let mut p = self.base.clone();
-        self.blocks.apply(&mut p, parameters);
-        let selection = self.blocks.selected(want);
         let rig_err = |e: crate::rig::RigError| invalid(e.to_string());
-        let (mesh, vertex_tangents) = if selection.is_empty() {
-            (self.rig.evaluate(&p).map_err(rig_err)?, None)
-        } else {
-            let (m, t) = self
-                .rig
-                .evaluate_with_tangents(&p, &ParamSelection(selection))
-                .map_err(rig_err)?;
-            (m, Some(t))
-        };
+        let (mesh, vertex_tangents) =
+            posed_rig(&self.rig, &self.blocks, &self.base, parameters, want).map_err(rig_err)?;
         let scene = Scene {
             mesh: &mesh,
             topology: &self.topology,
