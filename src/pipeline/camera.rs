@@ -53,6 +53,20 @@ impl SolveCamera {
             .map(|seq| set.root.join(seq.pattern.path(frame)))
     }
 
+    /// The plate file of `frame`, or an error naming the camera when the manifest gives it no
+    /// plates.
+    pub fn require_plate_path(
+        &self,
+        set: &CameraSet,
+        frame: i64,
+    ) -> Result<PathBuf, PipelineError> {
+        self.plate_path(set, frame)
+            .ok_or_else(|| PipelineError::Camera {
+                camera: self.name().into(),
+                message: "has no plates in the manifest".into(),
+            })
+    }
+
     /// Reads and undistorts the plate of `frame` into linear light. Errors name the file.
     pub fn undistorted_plate(
         &self,

@@ -4,7 +4,9 @@
 //! key (both plates' SHA-256, the undistorted pinhole and the engine). A cached flow whose key
 //! differs (a plate replaced, another engine) is computed again.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use facesolve_calib::PinholeCamera;
 use facesolve_cameras::CameraSet;
@@ -31,6 +33,8 @@ pub struct PlateFlows {
     root: PathBuf,
     engine: DisFlow,
     engine_name: &'static str,
+    /// Plate files' SHA-256, by path, for this process.
+    plate_sha256: Mutex<HashMap<PathBuf, String>>,
 }
 
 impl PlateFlows {
@@ -42,6 +46,7 @@ impl PlateFlows {
             root: run_root.join("flow"),
             engine,
             engine_name: "opencv-dis-medium",
+            plate_sha256: Mutex::new(HashMap::new()),
         })
     }
 
@@ -61,18 +66,24 @@ impl PlateFlows {
         b: i64,
     ) -> Result<FlowKey, PipelineError> {
         let sha = |frame: i64| -> Result<String, PipelineError> {
-            let path = cam
-                .plate_path(set, frame)
-                .ok_or_else(|| PipelineError::Camera {
+            let path = cam.require_plate_path(set, frame)?;
+            // Every frame's plate is keyed into the flows to both its neighbours, both ways,
+            // for the check, the infill and each refinement sweep: hashed once.
+            if let Some(h) = self.plate_sha256.lock().expect("hash memo").get(&path) {
+                return Ok(h.clone());
+            }
+            let h =
+                crate::networks::store::sha256_file(&path).map_err(|e| PipelineError::Plate {
                     camera: cam.name().into(),
-                    message: "has no plates in the manifest".into(),
+                    frame,
+                    path: path.clone(),
+                    message: format!("cannot read: {e}"),
                 })?;
-            crate::networks::store::sha256_file(&path).map_err(|e| PipelineError::Plate {
-                camera: cam.name().into(),
-                frame,
-                path: path.clone(),
-                message: format!("cannot read: {e}"),
-            })
+            self.plate_sha256
+                .lock()
+                .expect("hash memo")
+                .insert(path, h.clone());
+            Ok(h)
         };
         let p: &PinholeCamera = &cam.pinhole;
         Ok(FlowKey {

@@ -67,12 +67,7 @@ impl Observer {
         frame: i64,
         need_plate: bool,
     ) -> Result<Observed, PipelineError> {
-        let path = cam
-            .plate_path(set, frame)
-            .ok_or_else(|| PipelineError::Camera {
-                camera: cam.name().into(),
-                message: "has no plates in the manifest".into(),
-            })?;
+        let path = cam.require_plate_path(set, frame)?;
         if !path.is_file() {
             return Err(PipelineError::Plate {
                 camera: cam.name().into(),

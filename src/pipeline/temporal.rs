@@ -402,16 +402,6 @@ pub struct FlowSolver<'a> {
     pub settings: &'a TemporalSettings,
 }
 
-/// Which of a frame's parameters a flow fit frees.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FlowFit {
-    /// Head pose and jaw opening, on every skin point.
-    PoseAndJaw,
-    /// The head pose only, on the points that move with the head alone (infill, whose jaw
-    /// is interpolated, and refinement).
-    Pose,
-}
-
 impl FlowSolver<'_> {
     /// One flow block per camera from neighbour `n` (at `from`) to `frame`, over `blocks` of
     /// `frame`'s parameters with `base` for the rest; cameras without a consistent flow are
@@ -524,20 +514,16 @@ impl FlowSolver<'_> {
             .collect())
     }
 
-    /// `frame`'s parameters fitted to the plate flow from `neighbours` (held), from `start`.
-    /// `start` is returned when no camera has a consistent flow from any neighbour.
+    /// `frame`'s head pose fitted to the plate flow from `neighbours` (held), from `start`, on
+    /// the skin that moves with the head alone; every other parameter stays `start`'s. `start`
+    /// is returned when no camera has a consistent flow from any neighbour.
     pub fn fit(
         &self,
         frame: i64,
         start: &RigParams,
         neighbours: &[(i64, &RigParams)],
-        fit: FlowFit,
     ) -> Result<RigParams, PipelineError> {
-        let blocks = RigBlocks(vec![
-            RigBlock::Rotation,
-            RigBlock::Translation,
-            RigBlock::JawOpen,
-        ]);
+        let blocks = RigBlocks(vec![RigBlock::Rotation, RigBlock::Translation]);
         let mut problem = Problem::new();
         let ids: Vec<_> = blocks
             .values(start)
@@ -545,23 +531,10 @@ impl FlowSolver<'_> {
             .map(|v| problem.add_parameter_block(v))
             .collect();
         let invalid = |e: crate::solver::SolverError| PipelineError::Invalid(e.to_string());
-        if fit == FlowFit::Pose {
-            problem
-                .set_parameter_block_constant(ids[2])
-                .map_err(invalid)?;
-        } else {
-            problem
-                .set_bounds(ids[2], &[-3f64.to_radians()], &[35f64.to_radians()])
-                .map_err(invalid)?;
-        }
         let s = self.settings;
         let mut added = 0;
         for &(n, from) in neighbours {
-            let jaw_limit = match fit {
-                FlowFit::Pose => s.flow.max_jaw_weight,
-                FlowFit::PoseAndJaw => 1.0,
-            };
-            for block in self.blocks(frame, n, from, &blocks, start, jaw_limit)? {
+            for block in self.blocks(frame, n, from, &blocks, start, s.flow.max_jaw_weight)? {
                 problem
                     .add_residual_block(
                         block.with_point_loss(Loss::Huber(s.flow_huber)),
@@ -635,7 +608,7 @@ impl FlowSolver<'_> {
                         continue;
                     };
                     let refs: Vec<(i64, &RigParams)> = nbrs.iter().map(|(n, p)| (*n, p)).collect();
-                    let fitted = self.fit(f, &start, &refs, FlowFit::Pose)?;
+                    let fitted = self.fit(f, &start, &refs)?;
                     estimate.insert(f, fitted);
                     visited.insert(f);
                     on_frame();
@@ -668,7 +641,7 @@ impl FlowSolver<'_> {
                 let mut poses = vec![own.pose];
                 for n in [f - 1, f + 1] {
                     let Some(from) = source.get(&n) else { continue };
-                    let fitted = self.fit(f, &own, &[(n, from)], FlowFit::Pose)?;
+                    let fitted = self.fit(f, &own, &[(n, from)])?;
                     if fitted != own {
                         poses.push(fitted.pose);
                     }
