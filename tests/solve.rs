@@ -236,6 +236,101 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
     assert!(!frames_of("solved.json").contains(&2));
     assert!(json(&run.join("frames/0002.json"))["infilled"].is_null());
     assert_eq!(std::fs::read(run.join("frames/0003.json")).unwrap(), before);
+    fitted_appearance_offsets_are_within_the_vertex_albedo_floor(&run);
+}
+
+/// Held-out landmark offsets of `facesolve offsets --run RUN`, every camera and frame.
+fn held_out_offsets(shoot_dir: &Path, run: &Path) -> Vec<Value> {
+    ok(&[
+        "offsets",
+        "--shoot",
+        shoot_dir.join("shoot.toml").to_str().unwrap(),
+        "--run",
+        run.to_str().unwrap(),
+        "--reference",
+        shoot_dir.join("matchmove.json").to_str().unwrap(),
+    ]);
+    let report = json(&run.join("offsets/offsets.json"));
+    assert!(run.join("offsets/offsets.md").is_file());
+    report["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["fitting_frame"] == false)
+        .cloned()
+        .collect()
+}
+
+fn pooled_median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    assert!(n > 0, "no held-out view");
+    0.5 * (values[(n - 1) / 2] + values[n / 2])
+}
+
+/// The appearance bar (docs/accuracy.md, "Appearance offsets"): at the true pose, the
+/// fitted appearance's landmark offset comes within 1.25x of what geometry and lighting leave
+/// when the plates are coloured like the rig (`synth --vertex-albedo`, the same seed, the
+/// procedural albedo), and far below the procedural albedo's on the photo-textured plates.
+fn fitted_appearance_offsets_are_within_the_vertex_albedo_floor(run: &Path) {
+    let fitted = held_out_offsets(shoot(), run);
+    for f in &fitted {
+        let (own, procedural) = (
+            f["run"]["median_px"].as_f64().unwrap(),
+            f["procedural"]["median_px"].as_f64().unwrap(),
+        );
+        assert!(own < procedural, "fitted against procedural albedo: {f}");
+    }
+    let floor_shoot = std::env::temp_dir().join(format!(
+        "facesolve-solve-test-vertex-albedo-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&floor_shoot);
+    ok(&[
+        "synth",
+        "--preset",
+        "stereo-witness",
+        "--frames",
+        &FRAMES.to_string(),
+        "--seed",
+        "5",
+        "--size",
+        "480x360",
+        "--shutter-samples",
+        "1",
+        "--vertex-albedo",
+        "--out",
+        floor_shoot.to_str().unwrap(),
+    ]);
+    let floor_run = floor_shoot.join("run");
+    ok(&[
+        "solve",
+        floor_shoot.join("shoot.toml").to_str().unwrap(),
+        "--out",
+        floor_run.to_str().unwrap(),
+        "--prepare",
+        "--no-appearance",
+    ]);
+    let floor = held_out_offsets(&floor_shoot, &floor_run);
+    let medians = |v: &[Value]| -> Vec<f64> {
+        v.iter()
+            .map(|f| f["run"]["median_px"].as_f64().unwrap())
+            .collect()
+    };
+    let (fitted_px, floor_px) = (
+        pooled_median(&mut medians(&fitted)),
+        pooled_median(&mut medians(&floor)),
+    );
+    println!(
+        "appearance offsets at the true pose: fitted {fitted_px:.2} px over {} views, vertex-albedo floor {floor_px:.2} px over {}",
+        fitted.len(),
+        floor.len()
+    );
+    assert!(
+        fitted_px <= 1.25 * floor_px,
+        "fitted {fitted_px:.2} px against the floor's {floor_px:.2} px"
+    );
+    let _ = std::fs::remove_dir_all(&floor_shoot);
 }
 
 /// The mono run used by the resume, chunk and robustness tests: cheap (one camera, procedural

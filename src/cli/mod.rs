@@ -52,6 +52,9 @@ pub enum Command {
     Report(report::ReportArgs),
     /// Solve a shoot: head pose, jaw and blendshape curves of every frame.
     Solve(solve::SolveArgs),
+    /// Plate-against-render landmark offsets of a run's appearance at a reference track's
+    /// poses (e.g. a synthetic shoot's ground truth).
+    Offsets(offsets::OffsetsArgs),
     /// Run a shoot's solve on a render farm or cluster (Slurm, OpenCue) in chunks.
     #[command(subcommand)]
     Farm(farm::FarmCommand),
@@ -70,6 +73,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Report(a) => report::run(a),
         Command::Solve(a) => solve::run(a),
+        Command::Offsets(a) => offsets::run(a),
         Command::Farm(c) => farm::run(c),
     }
 }
@@ -81,6 +85,7 @@ mod farm;
 mod flow;
 mod landmarks;
 mod models;
+mod offsets;
 mod render;
 mod report;
 mod rig;

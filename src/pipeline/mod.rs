@@ -11,6 +11,7 @@
 //! - [`appearance`]: texture and lighting fitted on a near-neutral frame;
 //! - [`stages`]: the per-frame schedule of Dogleg problems;
 //! - [`overlay`]: render-over-plate pictures with landmark correspondences;
+//! - [`offsets`]: how far the networks see the render from the plate at a reference pose;
 //! - [`flow`]: plate flow between frames, cached in the run;
 //! - [`temporal`]: infill of the frames without a solve, and refinement over time;
 //! - [`run`]: the run directory's files, written atomically, resumable.
@@ -25,6 +26,7 @@ pub mod camera;
 pub mod flow;
 pub mod groups;
 pub mod observe;
+pub mod offsets;
 pub mod overlay;
 pub mod pnp;
 pub mod run;
