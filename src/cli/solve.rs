@@ -144,6 +144,11 @@ pub struct SolveOptions {
     /// or .chan, e.g. the artist's matchmove) instead of the rigid solve's.
     #[arg(long)]
     pub appearance_track: Option<PathBuf>,
+    /// Start every frame this track has (a matchmove.json or .chan: an artist's matchmove, an
+    /// earlier solve) from its head pose and jaw, with the warm schedule: a solve that refines
+    /// an existing track. Frames it lacks start as usual.
+    #[arg(long)]
+    pub start_track: Option<PathBuf>,
     /// Scale every stage's iteration cap (docs/pipeline.md's table).
     #[arg(long)]
     pub iteration_scale: Option<f64>,
@@ -160,6 +165,9 @@ pub struct SolveOptions {
     /// Linear-light colour difference worth one unit of photometric residual.
     #[arg(long)]
     pub photometric_sigma: Option<f64>,
+    /// The landmarks' weight in the stereo stages, relative to the landmark stages' [default: 0.3].
+    #[arg(long)]
+    pub stereo_landmark_scale: Option<f64>,
     /// Leave out the stereo stages (where two or more cameras see a frame, the head and jaw
     /// opening from where the cameras agree on the skin's colour, docs/pipeline.md).
     #[arg(long)]
@@ -175,6 +183,7 @@ impl SolveOptions {
             cold_every_frame: self.cold,
             keyframe_interval: self.keyframe_interval.unwrap_or(DEFAULT_KEYFRAME_INTERVAL),
             appearance_track: self.appearance_track.clone(),
+            start_track: self.start_track.clone(),
             ..Default::default()
         };
         let positive = |name: &str, v: f64| -> anyhow::Result<f64> {
@@ -202,6 +211,9 @@ impl SolveOptions {
                 bail!("--appearance-frames must be at least 1");
             }
             settings.appearance.frames = n;
+        }
+        if let Some(s) = self.stereo_landmark_scale {
+            settings.stages.stereo_landmark_scale = positive("stereo-landmark-scale", s)?;
         }
         if let Some(s) = self.photometric_sigma {
             settings.stages.photometric_sigma = positive("photometric-sigma", s)?;
@@ -253,10 +265,19 @@ impl SolveOptions {
             "photometric-sigma",
             self.photometric_sigma.map(|v| v.to_string()),
         );
+        value(
+            "stereo-landmark-scale",
+            self.stereo_landmark_scale.map(|v| v.to_string()),
+        );
         if let Some(p) = &self.appearance_track {
             let p = std::path::absolute(p)
                 .with_context(|| format!("--appearance-track {}", p.display()))?;
             a.extend(["--appearance-track".into(), p.display().to_string()]);
+        }
+        if let Some(p) = &self.start_track {
+            let p =
+                std::path::absolute(p).with_context(|| format!("--start-track {}", p.display()))?;
+            a.extend(["--start-track".into(), p.display().to_string()]);
         }
         Ok(a)
     }

@@ -114,6 +114,10 @@ pub struct SolveSettings {
     /// whose head pose at the appearance frame the appearance is fitted at, instead of the
     /// rigid solve's.
     pub appearance_track: Option<PathBuf>,
+    /// A track whose frames start from its head pose and jaw with the warm schedule (refining
+    /// an existing matchmove) instead of the previous frame's or the PnP pose.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_track: Option<PathBuf>,
 }
 
 impl Default for SolveSettings {
@@ -127,6 +131,7 @@ impl Default for SolveSettings {
             cold_every_frame: false,
             keyframe_interval: DEFAULT_KEYFRAME_INTERVAL,
             appearance_track: None,
+            start_track: None,
         }
     }
 }
@@ -176,6 +181,7 @@ struct Context {
     base_appearance: Appearance,
     landmark_model: Option<LandmarkModel>,
     settings: SolveSettings,
+    start_track: Option<crate::report::track::Track>,
 }
 
 /// A camera's plate at a frame: the observation or why there is none, and the plate.
@@ -485,6 +491,13 @@ fn load_context(
     } else {
         rig
     };
+    let start_track = match &settings.start_track {
+        Some(path) => Some(
+            crate::report::track::Track::read(path)
+                .map_err(|e| PipelineError::Invalid(format!("--start-track: {e}")))?,
+        ),
+        None => None,
+    };
     let interior = LandmarkWeights::facemesh_interior_over_rim(0.25);
     let landmark_model = LandmarkModel::canonical(rig.neutral(), &interior);
     let groups = LandmarkGroups::new(&rig);
@@ -513,6 +526,7 @@ fn load_context(
         base_appearance,
         landmark_model,
         settings: settings.clone(),
+        start_track,
     })
 }
 
@@ -949,7 +963,25 @@ fn solve_frame(
         rec.pnp = Some(ParamsRecord::new(&p, names));
         rec.pnp_median_px = Some(fit.median_px);
     }
+    let given = ctx
+        .start_track
+        .as_ref()
+        .and_then(|t| t.frames.get(&frame))
+        .map(|f| {
+            let mut p = ctx.solver.rig.neutral_params();
+            p.pose = f.pose;
+            if let Some(j) = f.jaw {
+                p.jaw = j;
+            }
+            p
+        });
+    let stereo = views.len() >= 2 && ctx.settings.stages.stereo;
     let (start, schedule, kind) = match previous {
+        _ if given.is_some() => (
+            given.expect("checked"),
+            stages::warm_schedule(stereo),
+            "track",
+        ),
         Some(p) if !ctx.settings.cold_every_frame => {
             // The previous frame's jaw opening, and its head pose or the PnP pose, whichever
             // fits this frame's landmarks better (a fast turn moves the head farther between
@@ -957,7 +989,6 @@ fn solve_frame(
             // unless the PnP pose fits the landmarks with half its residual or less (a quarter
             // of the cost): the PnP pose carries the landmarks' bias, the previous pose the
             // stereo stages' result, so the PnP start is for when the head has moved away.
-            let stereo = views.len() >= 2 && ctx.settings.stages.stereo;
             let mut start = warm_start(p, &ctx.solver.rig.neutral_params());
             if let Some(fit) = &pnp {
                 let mut alt = start.clone();

@@ -80,7 +80,8 @@ pub struct FrameRecord {
     pub cameras: Vec<String>,
     /// Cameras left out, with the reason.
     pub camera_failures: Vec<(String, String)>,
-    /// "cold" (full schedule) or "warm" (from the previous frame).
+    /// "cold" (full schedule), "warm" (from the previous frame) or "track" (from
+    /// `--start-track`, with the warm schedule).
     pub start: Option<String>,
     pub params: Option<ParamsRecord>,
     /// The PnP baseline's head pose for this frame.

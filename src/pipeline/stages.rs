@@ -133,6 +133,14 @@ pub struct StageSettings {
     /// Huber scale of each surface point's colour residual, in units of sigma.
     #[serde(default = "default_stereo_huber")]
     pub stereo_huber: f64,
+    /// The landmarks' weight in the stereo stages, relative to the landmark stages' (they hold
+    /// the directions the stereo block is blind to).
+    #[serde(default = "default_stereo_landmark_scale")]
+    pub stereo_landmark_scale: f64,
+}
+
+fn default_stereo_landmark_scale() -> f64 {
+    0.3
 }
 
 fn default_true() -> bool {
@@ -165,6 +173,7 @@ impl Default for StageSettings {
             stereo: default_true(),
             stereo_sigma: default_stereo_sigma(),
             stereo_huber: default_stereo_huber(),
+            stereo_landmark_scale: default_stereo_landmark_scale(),
         }
     }
 }
@@ -239,14 +248,15 @@ pub fn cold_schedule() -> Vec<Stage> {
 
 /// Head and jaw from where the cameras agree on the skin's colour (docs/energies.md,
 /// "Stereo consistency"), coarse to fine (points 4, 2 and 1 pixels apart), the landmarks kept
-/// at a tenth of their weight for the directions stereo is blind to. Skipped with one camera.
+/// at `StageSettings::stereo_landmark_scale` of their weight for the directions stereo is blind
+/// to. Skipped with one camera.
 pub fn stereo_stages() -> Vec<Stage> {
     [4.0, 2.0, 1.0]
         .into_iter()
         .map(|spacing| Stage {
             stereo_weight: 1.0,
             stereo_spacing_px: spacing,
-            landmark_scale: 0.3,
+            landmark_scale: default_stereo_landmark_scale(),
             ..stage(
                 &format!("stereo_{spacing}"),
                 &[Rotation, Translation, JawOpen],
@@ -512,18 +522,22 @@ impl FrameSolver {
                 .set_bounds(*id, &vec![lo; n], &vec![hi; n])
                 .map_err(invalid)?;
         }
+        let landmark_scale = if stage.stereo_weight > 0.0 {
+            self.settings.stereo_landmark_scale
+        } else {
+            stage.landmark_scale
+        };
         let weights = self
             .groups
             .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight)
-            .scaled(stage.landmark_scale);
+            .scaled(landmark_scale);
         let times = Arc::new(EvalTimes::default());
         for v in views {
             let mut block = self
                 .landmark_block(v, &weights, &blocks, params)?
                 .with_times(times.clone());
             if stage.edge_weight > 0.0 {
-                block =
-                    block.with_edges(&self.groups.edges, stage.edge_weight * stage.landmark_scale);
+                block = block.with_edges(&self.groups.edges, stage.edge_weight * landmark_scale);
             }
             problem
                 .add_residual_block(block, Loss::Trivial, &ids)
