@@ -51,7 +51,7 @@ pub enum Command {
     /// Errors of a solved head track against a reference matchmove: JSON, Markdown, plots.
     Report(report::ReportArgs),
     /// Solve a shoot: head pose, jaw and blendshape curves of every frame.
-    Solve(solve::SolveArgs),
+    Solve(Box<solve::SolveArgs>),
     /// Plate-against-render landmark offsets of a run's appearance at a reference track's
     /// poses (e.g. a synthetic shoot's ground truth).
     Offsets(offsets::OffsetsArgs),
@@ -72,7 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Landmarks(a) => landmarks::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Report(a) => report::run(a),
-        Command::Solve(a) => solve::run(a),
+        Command::Solve(a) => solve::run(*a),
         Command::Offsets(a) => offsets::run(a),
         Command::Farm(c) => farm::run(c),
     }
