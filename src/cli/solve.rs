@@ -145,8 +145,8 @@ pub struct SolveOptions {
     #[arg(long)]
     pub appearance_track: Option<PathBuf>,
     /// Start every frame this track has (a matchmove.json or .chan: an artist's matchmove, an
-    /// earlier solve) from its head pose and jaw, with the warm schedule: a solve that refines
-    /// an existing track. Frames it lacks start as usual.
+    /// earlier solve) from its head pose, jaw and weights (those it has), with the warm
+    /// schedule: a solve that refines an existing track. Frames it lacks start as usual.
     #[arg(long)]
     pub start_track: Option<PathBuf>,
     /// Scale every stage's iteration cap (docs/pipeline.md's table).

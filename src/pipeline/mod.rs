@@ -114,8 +114,8 @@ pub struct SolveSettings {
     /// whose head pose at the appearance frame the appearance is fitted at, instead of the
     /// rigid solve's.
     pub appearance_track: Option<PathBuf>,
-    /// A track whose frames start from its head pose and jaw with the warm schedule (refining
-    /// an existing matchmove) instead of the previous frame's or the PnP pose.
+    /// A track whose frames start from its head pose, jaw and weights with the warm schedule
+    /// (refining an existing matchmove) instead of the previous frame's or the PnP pose.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_track: Option<PathBuf>,
 }
@@ -968,13 +968,10 @@ fn solve_frame(
         .as_ref()
         .and_then(|t| t.frames.get(&frame))
         .map(|f| {
-            let mut p = ctx.solver.rig.neutral_params();
-            p.pose = f.pose;
-            if let Some(j) = f.jaw {
-                p.jaw = j;
-            }
-            p
-        });
+            let path = ctx.settings.start_track.as_deref().unwrap_or(Path::new(""));
+            track_frame_params(&ctx.solver.rig, path, f)
+        })
+        .transpose()?;
     let stereo = views.len() >= 2 && ctx.settings.stages.stereo;
     let (start, schedule, kind) = match previous {
         _ if given.is_some() => (
@@ -1041,6 +1038,30 @@ fn solve_frame(
 /// against the head, and the head drifts a little further each frame (24-frame stereo shoots,
 /// seeds 3 and 7: median rotation error 0.90 and 1.04 deg carried, 0.65 and 0.83 deg reset;
 /// docs/accuracy.md).
+/// The rig parameters of a track's frame: its pose, and its jaw and weights where it has them
+/// (else neutral). A weight the rig does not have is an error naming the track.
+pub(crate) fn track_frame_params(
+    rig: &Rig,
+    track: &Path,
+    frame: &crate::report::track::TrackFrame,
+) -> Result<RigParams, PipelineError> {
+    let mut p = rig.neutral_params();
+    p.pose = frame.pose;
+    if let Some(j) = frame.jaw {
+        p.jaw = j;
+    }
+    for (name, w) in frame.weights.iter().flatten() {
+        let id = crate::rig::ParamId::parse(name, rig.blendshape_names()).map_err(|e| {
+            PipelineError::File {
+                path: track.to_path_buf(),
+                message: e.to_string(),
+            }
+        })?;
+        p.set(id, *w);
+    }
+    Ok(p)
+}
+
 fn warm_start(previous: &RigParams, neutral: &RigParams) -> RigParams {
     let mut start = neutral.clone();
     start.pose = previous.pose;

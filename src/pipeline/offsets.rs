@@ -18,14 +18,14 @@ use super::run::{RunDir, write_atomic};
 use super::stages::FrameView;
 use super::{
     AppearanceRecord, Context, PipelineError, SolveSettings, appearance_for_run, frame_views,
-    load_context,
+    load_context, track_frame_params,
 };
 use crate::energies::{
     Appearance, EnergyError, LandmarkBlock, LandmarkWeights, RigBlocks, observe_plate_linear,
 };
 use crate::render::{Background, Renderer, Scene};
-use crate::report::track::{Track, TrackFrame};
-use crate::rig::{ParamId, RigParams};
+use crate::report::track::Track;
+use crate::rig::RigParams;
 
 /// One `facesolve offsets` invocation.
 #[derive(Clone, Debug)]
@@ -135,30 +135,6 @@ pub struct OffsetsReport {
     /// Median over every held-out (camera, frame) of its median offset.
     pub held_out_median_px: Option<f64>,
     pub frames: Vec<FrameOffsets>,
-}
-
-/// The rig parameters of a reference frame: its pose, and its jaw and weights where it has
-/// them (else neutral). Weights the rig does not have are an error naming the track.
-fn reference_params(
-    ctx: &Context,
-    track: &Path,
-    frame: &TrackFrame,
-) -> Result<RigParams, PipelineError> {
-    let mut p = ctx.solver.rig.neutral_params();
-    p.pose = frame.pose;
-    if let Some(j) = frame.jaw {
-        p.jaw = j;
-    }
-    for (name, w) in frame.weights.iter().flatten() {
-        let id = ParamId::parse(name, ctx.solver.rig.blendshape_names()).map_err(|e| {
-            PipelineError::File {
-                path: track.to_path_buf(),
-                message: e.to_string(),
-            }
-        })?;
-        p.set(id, *w);
-    }
-    Ok(p)
 }
 
 /// Landmarks of the render at `params` as the solver sees them, plate pixels.
@@ -316,7 +292,7 @@ pub fn appearance_offsets(request: &OffsetsRequest) -> Result<OffsetsReport, Pip
             skipped.push(("*".into(), frame, "not in the reference".into()));
             continue;
         };
-        let params = reference_params(&ctx, &request.reference, reference)?;
+        let params = track_frame_params(&ctx.solver.rig, &request.reference, reference)?;
         let (views, failures) = frame_views(&ctx, frame, &appearances)?;
         for (camera, reason) in failures {
             skipped.push((camera, frame, reason));
