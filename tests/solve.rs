@@ -510,3 +510,42 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// `--start-track`: every frame the track has starts from it (recorded as such), and from the
+/// truth the solve stays nearer the truth than the plain mono run, which starts from PnP and
+/// loses depth with one camera.
+#[test]
+fn start_track_refines_from_the_given_poses() {
+    let run = tmp("start-track");
+    let truth = shoot().join("matchmove.json");
+    let mut args = mono_args(&run);
+    args.extend(["--start-track".into(), truth.display().to_string()]);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    for f in [1, 3, 4, 5] {
+        let rec = json(&run.join(format!("frames/{f:04}.json")));
+        assert_eq!(rec["start"], "track", "frame {f}: {rec}");
+    }
+    let settings = json(&run.join("settings.json"));
+    assert!(
+        settings["settings"]["start_track"]
+            .as_str()
+            .unwrap()
+            .ends_with("matchmove.json"),
+        "{settings}"
+    );
+    let from_truth = report(&run.join("unrefined.json"), &run.join("report"));
+    let plain = report(
+        &whole_mono().join("unrefined.json"),
+        &run.join("report-plain"),
+    );
+    let (t, p) = (
+        median(&from_truth, "translation_mm"),
+        median(&plain, "translation_mm"),
+    );
+    println!(
+        "mono from the truth: {:.3} deg, {t:.2} mm; from PnP: {:.3} deg, {p:.2} mm",
+        median(&from_truth, "rotation_deg"),
+        median(&plain, "rotation_deg")
+    );
+    assert!(t < p, "from the truth {t} mm, from PnP {p} mm");
+}
