@@ -306,7 +306,15 @@ pub fn open_run(request: &SolveRequest) -> Result<OpenRun, PipelineError> {
         "cameras": names,
         "settings": request.settings,
     });
-    run.check_settings(&settings_record)?;
+    run.check_settings_with(&settings_record, |old| {
+        let mut old = old.clone();
+        if let Some(recorded) = old.get_mut("settings")
+            && let Ok(read) = serde_json::from_value::<SolveSettings>(recorded.clone())
+        {
+            *recorded = serde_json::to_value(read).expect("settings serialise");
+        }
+        old
+    })?;
     Ok(OpenRun {
         shoot,
         cameras: names,
@@ -1274,6 +1282,7 @@ fn temporal_stage(
             "refine",
         )
     });
+    let trusted: std::collections::BTreeSet<i64> = solved.keys().copied().collect();
     let refined = match (settings.refinement, &flow_solver) {
         (
             temporal::Refinement::PlateFlow
@@ -1285,7 +1294,7 @@ fn temporal_stage(
                 Some("plate-flow refinement needs every frame of the shoot finished".into());
             unrefined.clone()
         }
-        (_, fs) => temporal::refine(&unrefined, settings, fs.as_ref(), || {
+        (_, fs) => temporal::refine(&unrefined, &trusted, settings, fs.as_ref(), || {
             if let Some(b) = &bar {
                 b.inc(1)
             }

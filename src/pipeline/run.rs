@@ -155,6 +155,17 @@ impl RunDir {
     /// Records the run's settings on first use; a later run into the same directory must use
     /// the same ones (its frames would otherwise mix two solves).
     pub fn check_settings(&self, settings: &serde_json::Value) -> Result<(), PipelineError> {
+        self.check_settings_with(settings, |v| v.clone())
+    }
+
+    /// [`Self::check_settings`], comparing the recorded settings as `normalise` reads them: a
+    /// setting added in a later version reads back at its default from an older run's file, so
+    /// that run can still be resumed and merged.
+    pub fn check_settings_with(
+        &self,
+        settings: &serde_json::Value,
+        normalise: impl Fn(&serde_json::Value) -> serde_json::Value,
+    ) -> Result<(), PipelineError> {
         let path = self.root.join("settings.json");
         let text = serde_json::to_string_pretty(settings).expect("settings serialise") + "\n";
         match std::fs::read_to_string(&path) {
@@ -164,7 +175,7 @@ impl RunDir {
                         path: path.clone(),
                         message: format!("unreadable ({e})"),
                     })?;
-                if old != *settings {
+                if normalise(&old) != *settings {
                     return Err(PipelineError::File {
                         path,
                         message: "this run directory was made with other settings (shoot, rig, \
@@ -359,5 +370,31 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("settings.json"), "{e}");
+        // A setting added later: the older file lacks it, and reads back at its default.
+        let with_default = |v: &serde_json::Value| {
+            let mut v = v.clone();
+            v.as_object_mut()
+                .unwrap()
+                .entry("scale")
+                .or_insert(serde_json::json!(0.3));
+            v
+        };
+        run.check_settings_with(
+            &serde_json::json!({"huber": 3.0, "scale": 0.3}),
+            with_default,
+        )
+        .unwrap();
+        assert!(
+            run.check_settings_with(
+                &serde_json::json!({"huber": 3.0, "scale": 1.0}),
+                with_default
+            )
+            .is_err()
+        );
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("settings.json")).unwrap(),
+            serde_json::to_string_pretty(&a).unwrap() + "\n",
+            "the recorded file is left as it was"
+        );
     }
 }

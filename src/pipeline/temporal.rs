@@ -323,15 +323,24 @@ pub fn steady_frames(
         .collect()
 }
 
+/// Whether frame `f`'s pose may be averaged with neighbour `n`'s: a frame with its own solve
+/// (`trusted`) only with another (an infill is the less accurate of the two, and averaging
+/// would spread its error into the solve); an infilled frame with either.
+fn may_use(trusted: &std::collections::BTreeSet<i64>, f: i64, n: i64) -> bool {
+    !trusted.contains(&f) || trusted.contains(&n)
+}
+
 /// Three-frame averaging of the head pose (equal weights; rotations by Markley's average) at
-/// every `steady` frame with both neighbours in `track`; the other parameters are kept.
+/// every `steady` frame with both neighbours in `track` (for a `trusted` frame, both trusted
+/// too); the other parameters are kept.
 pub fn average_poses(
     track: &BTreeMap<i64, RigParams>,
     steady: &std::collections::BTreeSet<i64>,
+    trusted: &std::collections::BTreeSet<i64>,
 ) -> BTreeMap<i64, RigParams> {
     let mut out = track.clone();
     for (f, p) in track {
-        if !steady.contains(f) {
+        if !steady.contains(f) || !may_use(trusted, *f, f - 1) || !may_use(trusted, *f, f + 1) {
             continue;
         }
         let (Some(prev), Some(next)) = (track.get(&(f - 1)), track.get(&(f + 1))) else {
@@ -622,10 +631,14 @@ impl FlowSolver<'_> {
     /// Plate-flow smoothing of the head pose over `track`: each frame's pose averaged (equal
     /// weights, Markley's average for the rotation) with its neighbours' poses carried to it
     /// by the plate flow (each neighbour's flow blocks alone, fitted from the frame's pose).
-    /// A three-frame average that follows the motion the plates show instead of lagging it.
+    /// A three-frame average that follows the motion the plates show instead of lagging it. A
+    /// `trusted` frame (its own solve) takes only trusted neighbours. (Leaving every frame of a fast motion as solved, as the averaging does, was measured and
+    /// dropped: the jitter fell 39-51 % instead of 58-76 % on the 36-frame shoots of
+    /// docs/accuracy.md.)
     pub fn smooth(
         &self,
         track: &BTreeMap<i64, RigParams>,
+        trusted: &std::collections::BTreeSet<i64>,
         mut on_frame: impl FnMut(),
     ) -> Result<BTreeMap<i64, RigParams>, PipelineError> {
         let mut current = track.clone();
@@ -640,6 +653,9 @@ impl FlowSolver<'_> {
                 let own = previous[&f].clone();
                 let mut poses = vec![own.pose];
                 for n in [f - 1, f + 1] {
+                    if !may_use(trusted, f, n) {
+                        continue;
+                    }
                     let Some(from) = source.get(&n) else { continue };
                     let fitted = self.fit(f, &own, &[(n, from)])?;
                     if fitted != own {
@@ -673,9 +689,10 @@ fn average_pose(poses: &[Pose], reference: &EulerXyz) -> Pose {
 }
 
 /// The refined head track of `track` by `settings.refinement` (`flow` is needed for the
-/// plate-flow methods).
+/// plate-flow methods). `trusted`: the frames with their own solve (the others are infilled).
 pub fn refine(
     track: &BTreeMap<i64, RigParams>,
+    trusted: &std::collections::BTreeSet<i64>,
     settings: &TemporalSettings,
     flow: Option<&FlowSolver>,
     on_frame: impl FnMut(),
@@ -698,7 +715,7 @@ pub fn refine(
     let average = |track: &BTreeMap<i64, RigParams>| {
         let mut out = track.clone();
         for _ in 0..settings.refine_sweeps.max(1) {
-            out = average_poses(&out, &steady);
+            out = average_poses(&out, &steady, trusted);
         }
         out
     };
@@ -706,9 +723,9 @@ pub fn refine(
         Refinement::None => Ok(track.clone()),
         Refinement::Average => Ok(average(track)),
         Refinement::Quadratic => Ok(quadratic_poses(track, settings.refine_half_width, &steady)),
-        Refinement::PlateFlow => need()?.smooth(track, on_frame),
-        Refinement::Hybrid => need()?.smooth(&average(track), on_frame),
-        Refinement::PlateFlowAverage => Ok(average(&need()?.smooth(track, on_frame)?)),
+        Refinement::PlateFlow => need()?.smooth(track, trusted, on_frame),
+        Refinement::Hybrid => need()?.smooth(&average(track), trusted, on_frame),
+        Refinement::PlateFlowAverage => Ok(average(&need()?.smooth(track, trusted, on_frame)?)),
     }
 }
 
@@ -835,7 +852,8 @@ mod tests {
                 (f, params(0.1, ry, 0.001 * f as f64, 0.0))
             })
             .collect();
-        let avg = average_poses(&track, &track.keys().copied().collect());
+        let all: std::collections::BTreeSet<i64> = track.keys().copied().collect();
+        let avg = average_poses(&track, &all, &all);
         for f in 1..9 {
             let truth = EulerXyz::new(0.1, (f as f64).to_radians(), 0.0);
             let before = angle(&track[&f].pose.rotation, &truth).to_degrees();
@@ -849,6 +867,15 @@ mod tests {
         // The ends have one neighbour only and are kept.
         assert_eq!(avg[&0], track[&0]);
         assert_eq!(avg[&9], track[&9]);
+        // Frame 5 infilled (not trusted): its solved neighbours 4 and 6 are kept as solved,
+        // and it is averaged with them.
+        let mut trusted = all.clone();
+        trusted.remove(&5);
+        let avg = average_poses(&track, &all, &trusted);
+        assert_eq!(avg[&4], track[&4]);
+        assert_eq!(avg[&6], track[&6]);
+        assert_ne!(avg[&5], track[&5]);
+        assert_ne!(avg[&3], track[&3]);
     }
 
     #[test]
@@ -909,7 +936,8 @@ mod tests {
             assert!(!steady.contains(&f), "frame {f} is in the turn");
         }
         assert!(steady.contains(&5) && steady.contains(&20));
-        let avg = average_poses(&track, &steady);
+        let all: std::collections::BTreeSet<i64> = track.keys().copied().collect();
+        let avg = average_poses(&track, &steady, &all);
         assert_eq!(avg[&10], track[&10]);
         assert_ne!(avg[&5], track[&5]);
         // Limit 0: every frame is smoothed.
@@ -920,7 +948,7 @@ mod tests {
             refine_sweeps: 2,
             ..Default::default()
         };
-        let refined = refine(&track, &settings, None, || {}).unwrap();
+        let refined = refine(&track, &all, &settings, None, || {}).unwrap();
         for f in 9..=13 {
             assert_eq!(refined[&f], track[&f], "frame {f} is next to the turn");
         }
@@ -930,7 +958,7 @@ mod tests {
             ..Default::default()
         };
         assert!(
-            refine(&track, &flow, None, || {}).is_err(),
+            refine(&track, &all, &flow, None, || {}).is_err(),
             "needs the plates"
         );
     }
