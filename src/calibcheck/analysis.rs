@@ -16,14 +16,17 @@
 
 use facesolve_calib::{PinholeCamera, RigidTransform};
 
-use super::changepoint::{Change, best_change};
+use nalgebra::Vector3;
+
+use super::changepoint::{ChangeNd, best_change_nd};
 use super::correction::{FrameTargets, fit_update};
 use super::geometry::{
-    View, epipolar_distance, fundamental, residual_vectors, residuals, triangulate_frame,
+    View, epipolar_distance, face_size, fundamental, residual_vectors, residuals, rotation_offset,
+    signed_epipolar_distance, triangulate_frame, triangulate_linear,
 };
 pub use super::result::{
     CameraFrame, CameraResult, ChangeTest, CheckInput, CheckResult, CheckSettings, Correction,
-    PairResult, PixelStats, Thresholds,
+    Debias, PairFrame, PairResult, PixelStats, Thresholds,
 };
 use super::stats::{REFERENCE_EYE_PX, eye_distance, median, percentile};
 use crate::energies::LandmarkWeights;
@@ -155,38 +158,79 @@ fn segment_cost(
     median(&pooled)
 }
 
-/// Per frame, the median symmetric epipolar distance (pixels) of pair `a`, `b` through `fixes`;
-/// NaN where either camera has no observation.
+/// Per frame, pair `a`, `b`'s statistics through `fixes` (NaN where either camera has no
+/// observation): the epipolar distances and the face triangulated from the pair alone.
 fn pair_series(
     input: &CheckInput,
     fixes: &[(usize, i64, i64, RigidTransform)],
     set: &[bool],
     a: usize,
     b: usize,
-) -> Vec<f64> {
-    input
+) -> Vec<PairFrame> {
+    let mut out: Vec<PairFrame> = input
         .frames
         .iter()
         .zip(&input.targets)
-        .map(|(&frame, row)| match (&row[a], &row[b]) {
-            (Some(ta), Some(tb)) => {
-                let cams = cameras_at(&input.cameras, fixes, frame);
-                let f = fundamental(&cams[a], &cams[b]);
-                let d: Vec<f64> = ta
-                    .iter()
+        .map(|(&frame, row)| {
+            let mut pf = PairFrame {
+                frame,
+                epipolar_px: f64::NAN,
+                signed_epipolar_px: f64::NAN,
+                face_size_mm: f64::NAN,
+                face_distance_mm: f64::NAN,
+                turn_deg: [f64::NAN; 2],
+            };
+            let (Some(ta), Some(tb)) = (&row[a], &row[b]) else {
+                return pf;
+            };
+            let cams = cameras_at(&input.cameras, fixes, frame);
+            let f = fundamental(&cams[a], &cams[b]);
+            let pick = |g: &dyn Fn([f64; 2], [f64; 2]) -> f64| -> Vec<f64> {
+                ta.iter()
                     .zip(tb)
                     .zip(set)
                     .filter(|(_, s)| **s)
-                    .map(|((qa, qb), _)| epipolar_distance(&f, *qa, *qb))
-                    .collect();
-                median(&d)
+                    .map(|((qa, qb), _)| g(*qa, *qb))
+                    .collect()
+            };
+            pf.epipolar_px = median(&pick(&|qa, qb| epipolar_distance(&f, qa, qb)));
+            pf.signed_epipolar_px = median(&pick(&|qa, qb| signed_epipolar_distance(&f, qa, qb)));
+            let points: Vec<Option<Vector3<f64>>> = ta
+                .iter()
+                .zip(tb)
+                .map(|(qa, qb)| triangulate_linear(&[(&cams[a], *qa), (&cams[b], *qb)]))
+                .collect();
+            if let Some((size, centre)) = face_size(&points, set) {
+                let ca = cams[a].rt_cam_ref.inverse().translation;
+                let cb = cams[b].rt_cam_ref.inverse().translation;
+                pf.face_size_mm = size * 1000.0;
+                pf.face_distance_mm = (centre - 0.5 * (ca + cb)).norm() * 1000.0;
             }
-            _ => f64::NAN,
+            pf
         })
-        .collect()
+        .collect();
+    // The turns: across the lines, the signed distance over the focal length; along them, the
+    // face's size against the shoot's median: a turn of theta along the baseline changes the
+    // triangulated depth, and the face's size, by -theta * distance / baseline.
+    let size_ref = median(&out.iter().map(|p| p.face_size_mm).collect::<Vec<_>>());
+    let ca = input.cameras[a].rt_cam_ref.inverse().translation;
+    let cb = input.cameras[b].rt_cam_ref.inverse().translation;
+    let baseline_mm = (ca - cb).norm() * 1000.0;
+    let focal = 0.25
+        * (input.cameras[a].fx + input.cameras[a].fy + input.cameras[b].fx + input.cameras[b].fy);
+    for p in &mut out {
+        let across = (p.signed_epipolar_px / focal).to_degrees();
+        let along =
+            (-(p.face_size_mm / size_ref).ln() * baseline_mm / p.face_distance_mm).to_degrees();
+        p.turn_deg = [across, along];
+    }
+    out
 }
 
-/// Held-out median residual (pixels) of camera `c` at every frame.
+/// Held-out statistics of camera `c` at every frame: its median residual (pixels) and the
+/// rotation (radians) that explains its residuals, against the landmarks triangulated from the
+/// other cameras.
+#[allow(clippy::too_many_arguments)]
 fn held_out_series(
     input: &CheckInput,
     fixes: &[(usize, i64, i64, RigidTransform)],
@@ -195,49 +239,89 @@ fn held_out_series(
     set: &[bool],
     loss: f64,
     c: usize,
-) -> Vec<f64> {
+) -> Vec<(f64, Option<Vector3<f64>>)> {
     let n = input.cameras.len();
     let others: Vec<usize> = (0..n).filter(|&k| k != c).collect();
+    let set_weights: Vec<f64> = weights
+        .iter()
+        .zip(set)
+        .map(|(w, s)| if *s { *w } else { 0.0 })
+        .collect();
     input
         .frames
         .iter()
         .enumerate()
         .map(|(fi, &frame)| {
             let row = &input.targets[fi];
-            let Some(t) = &row[c] else { return f64::NAN };
+            let Some(t) = &row[c] else {
+                return (f64::NAN, None);
+            };
             let cams = cameras_at(&input.cameras, fixes, frame);
             let views = views_of(&cams, scales, row, &others);
             if views.len() < 2 {
-                return f64::NAN;
+                return (f64::NAN, None);
             }
             let tri = triangulate_frame(&views, weights, loss);
-            set_median(&residuals(&cams[c], t, &tri.points), set)
+            let omega = rotation_offset(&cams[c], t, &tri.points, &set_weights, scales[c], loss);
+            (set_median(&residuals(&cams[c], t, &tri.points), set), omega)
         })
         .collect()
 }
 
-fn test_series(series_norm: &[f64], frames: &[i64], th: &Thresholds) -> ChangeTest {
-    let level = median(series_norm);
-    let change: Option<Change> = best_change(series_norm, th.min_segment, 0.02);
+/// The change-point test of a signed per-frame series (`turns`, degrees per component; a
+/// short entry or a NaN component skips the frame) and, for a camera moved before the first
+/// frame, the level of a magnitude series (`levels`, normalised pixels).
+fn test_series(
+    turns: &[Vec<f64>],
+    levels: &[f64],
+    frames: &[i64],
+    th: &Thresholds,
+    components: &[&str],
+) -> ChangeTest {
+    let level = median(levels);
+    // Floor of the noise: 0.005 deg per component (well under any measured noise; it only
+    // keeps a noiseless series finite).
+    let floor = vec![0.005; components.len()];
+    let change: Option<ChangeNd> = best_change_nd(turns, th.min_segment, &floor);
+    let length = |c: &ChangeNd| c.step.iter().map(|v| v * v).sum::<f64>().sqrt();
     let mut t = ChangeTest {
-        frame: change.map(|c| frames[c.index]),
-        step: change.map_or(0.0, |c| c.step),
-        score: change.map_or(0.0, |c| c.score),
-        noise: change.map_or(f64::NAN, |c| c.noise),
+        frame: change.as_ref().map(|c| frames[c.index]),
+        step: change.as_ref().map_or(0.0, length),
+        score: change.as_ref().map_or(0.0, |c| c.score),
+        noise: change.as_ref().map_or(f64::NAN, |c| {
+            (c.noise.iter().map(|v| v * v).sum::<f64>() / c.noise.len() as f64).sqrt()
+        }),
         level,
+        step_components: change.as_ref().map_or(Vec::new(), |c| c.step.clone()),
+        noise_components: change.as_ref().map_or(Vec::new(), |c| c.noise.clone()),
         significant: false,
         reason: String::new(),
     };
-    if let Some(c) = change
-        && c.step > th.step
+    let parts = |v: &[f64]| {
+        components
+            .iter()
+            .zip(v)
+            .map(|(n, x)| format!("{n} {x:+.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some(c) = &change
+        && t.step > th.step_deg
         && c.score > th.score
     {
         t.significant = true;
         t.reason = format!(
-            "a step of {:.2} normalised px at frame {} ({:.1} standard errors; thresholds {:.2} px, {:.1})",
-            c.step, frames[c.index], c.score, th.step, th.score
+            "a turn of {:.3} deg ({}) at frame {} ({:.1} standard errors; thresholds {:.3} deg, {:.1})",
+            t.step,
+            parts(&c.step),
+            frames[c.index],
+            c.score,
+            th.step_deg,
+            th.score
         );
-    } else if level > th.level {
+    } else if level > th.level
+        && levels.iter().filter(|v| v.is_finite()).count() >= 2 * th.min_segment
+    {
         t.significant = true;
         t.frame = frames.first().copied();
         t.reason = format!(
@@ -246,11 +330,65 @@ fn test_series(series_norm: &[f64], frames: &[i64], th: &Thresholds) -> ChangeTe
         );
     } else {
         t.reason = format!(
-            "largest step {:.2} normalised px ({:.1} standard errors), median {level:.2}: within thresholds ({:.2} px, {:.1}, level {:.2})",
-            t.step, t.score, th.step, th.score, th.level
+            "largest turn {:.3} deg ({:.1} standard errors), level {level:.2} normalised px: within thresholds ({:.3} deg, {:.1}, level {:.2})",
+            t.step, t.score, th.step_deg, th.score, th.level
         );
     }
     t
+}
+
+const CAMERA_AXES: [&str; 2] = ["x", "y"];
+const PAIR_AXES: [&str; 1] = ["across"];
+
+/// Frames whose level statistic is above this many times its median over the shoot are left
+/// out of a change-point test: a FaceMesh failure (a face half out of frame, a wrong fit), not
+/// a geometry change, which moves the level by a fraction.
+const OUTLIER_RATIO: f64 = 2.5;
+
+fn inlier(level: f64, typical: f64) -> bool {
+    level.is_finite() && !(typical.is_finite() && level > OUTLIER_RATIO * typical)
+}
+
+/// A pair's test: its relative turn across the epipolar lines (the signed epipolar distance).
+/// The turn along them (the face's size, `PairFrame::turn_deg[1]`) is reported but not tested:
+/// measured, it drifts with the head's pose by as much as a knock moves it (docs/accuracy.md).
+fn pair_test(series: &[PairFrame], scale: f64, frames: &[i64], th: &Thresholds) -> ChangeTest {
+    let levels: Vec<f64> = series.iter().map(|p| p.epipolar_px * scale).collect();
+    let typical = median(&levels);
+    let turns: Vec<Vec<f64>> = series
+        .iter()
+        .zip(&levels)
+        .map(|(p, l)| {
+            if inlier(*l, typical) {
+                vec![p.turn_deg[0]]
+            } else {
+                Vec::new()
+            }
+        })
+        .collect();
+    test_series(&turns, &levels, frames, &th.for_pairs(), &PAIR_AXES)
+}
+
+/// A camera's test: its held-out rotation about the camera's x and y axes (the turns that move
+/// the image; a roll about the optical axis barely moves a small face near the image centre,
+/// and its per-frame estimate is measured ten times noisier).
+fn camera_test(
+    series: &[(f64, Option<Vector3<f64>>)],
+    scale: f64,
+    frames: &[i64],
+    th: &Thresholds,
+) -> ChangeTest {
+    let levels: Vec<f64> = series.iter().map(|(m, _)| m * scale).collect();
+    let typical = median(&levels);
+    let turns: Vec<Vec<f64>> = series
+        .iter()
+        .zip(&levels)
+        .map(|((_, w), l)| match w {
+            Some(w) if inlier(*l, typical) => vec![w.x.to_degrees(), w.y.to_degrees()],
+            _ => Vec::new(),
+        })
+        .collect();
+    test_series(&turns, &levels, frames, th, &CAMERA_AXES)
 }
 
 /// How strongly a test points at its camera: significant ones first, then by step (or, for a
@@ -260,15 +398,15 @@ fn severity(t: &ChangeTest) -> (bool, f64) {
     (t.significant, if by_level { t.level } else { t.score })
 }
 
-/// The frames on the bad side of a significant test: after the change for a rising step,
-/// before it for a falling one (the calibration then describes the later frames).
+/// The frames on the bad side of a significant test: from the change on (a calibration made
+/// before the shoot describes its first frames), or all of them for a camera moved before the
+/// first frame.
 fn bad_side(frames: &[i64], t: &ChangeTest) -> (i64, i64) {
     let first = *frames.first().expect("frames");
     let last = *frames.last().expect("frames");
     match t.frame {
-        Some(f) if t.step < 0.0 && f > first && t.reason.starts_with("a step") => (first, f - 1),
-        Some(f) => (f, last),
-        None => (first, last),
+        Some(f) if t.reason.starts_with("a turn") => (f, last),
+        _ => (first, last),
     }
 }
 
@@ -282,9 +420,66 @@ fn frame_targets(input: &CheckInput, a: i64, b: i64) -> Vec<FrameTargets<'_>> {
         .collect()
 }
 
-/// The update of camera `c` over frames `a..=b` (the bad side), with the others held; with
-/// `settings.differential` and enough frames on the good side, less the update the good side
-/// itself asks for. Returns the update and the frames it used.
+/// Per camera and landmark, the median residual vector `target - projection` (pixels) over
+/// frames `a..=b` as calibrated (`None`: seen on fewer than two of them). With `held_out =
+/// Some(c)` only camera `c`'s, against the landmarks triangulated from the other cameras; else
+/// every camera's against the joint triangulation.
+fn landmark_bias(
+    input: &CheckInput,
+    scales: &[f64],
+    weights: &[f64],
+    loss: f64,
+    (a, b): (i64, i64),
+    held_out: Option<usize>,
+) -> Vec<Vec<Option<[f64; 2]>>> {
+    let n = input.cameras.len();
+    let count = weights.len();
+    let mut seen: Vec<Vec<Vec<[f64; 2]>>> = vec![vec![Vec::new(); count]; n];
+    for (fi, &frame) in input.frames.iter().enumerate() {
+        if !(a..=b).contains(&frame) {
+            continue;
+        }
+        let row = &input.targets[fi];
+        let from: Vec<usize> = (0..n)
+            .filter(|&k| held_out.is_none_or(|c| c != k))
+            .collect();
+        let views = views_of(&input.cameras, scales, row, &from);
+        if views.len() < 2 {
+            continue;
+        }
+        let tri = triangulate_frame(&views, weights, loss);
+        for c in (0..n).filter(|&c| held_out.is_none_or(|h| h == c)) {
+            let Some(t) = &row[c] else { continue };
+            for (i, v) in residual_vectors(&input.cameras[c], t, &tri.points)
+                .iter()
+                .enumerate()
+                .take(count)
+            {
+                if let Some(v) = v {
+                    seen[c][i].push([v.x, v.y]);
+                }
+            }
+        }
+    }
+    seen.iter()
+        .map(|cam| {
+            cam.iter()
+                .map(|v| {
+                    (v.len() >= 2).then(|| {
+                        let comp = |k: usize| median(&v.iter().map(|x| x[k]).collect::<Vec<_>>());
+                        [comp(0), comp(1)]
+                    })
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The update of camera `c` over frames `a..=b` (the bad side), with the others held. With
+/// `settings.debias` and enough frames before `a`, the landmarks' bias measured there is
+/// removed from the targets first; with `settings.differential` and enough frames on the good
+/// side, the update the good side itself asks for is removed from the result. Returns the
+/// update and the frames it used.
 fn fit_segment(
     input: &CheckInput,
     scales: &[f64],
@@ -297,20 +492,63 @@ fn fit_segment(
     let loss = settings.loss_scale;
     let prior = Some(settings.translation_prior_mm / 1000.0);
     let bound = Some(settings.translation_bound_mm / 1000.0);
+    let roll = Some(settings.roll_prior_deg.to_radians());
+    let n = input.cameras.len();
+    let (first, last) = (input.frames[0], *input.frames.last().expect("frames"));
+    let before = input.frames.iter().filter(|f| **f < a).count();
+    let held_out = match settings.debias {
+        Debias::HeldOut if n >= 3 => Some(Some(c)),
+        Debias::HeldOut | Debias::Joint => Some(None),
+        Debias::None => None,
+    };
+    let debiased: Option<Vec<Vec<Option<Vec<[f64; 2]>>>>> = held_out
+        .filter(|_| a > first && before >= settings.thresholds.min_segment)
+        .map(|h| {
+            let bias = landmark_bias(input, scales, weights, loss, (first, a - 1), h);
+            input
+                .frames
+                .iter()
+                .zip(&input.targets)
+                .filter(|(f, _)| (a..=b).contains(*f))
+                .map(|(_, row)| {
+                    row.iter()
+                        .enumerate()
+                        .map(|(k, t)| {
+                            t.as_ref().map(|t| {
+                                t.iter()
+                                    .enumerate()
+                                    .map(|(i, q)| match bias[k].get(i).copied().flatten() {
+                                        Some(d) => [q[0] - d[0], q[1] - d[1]],
+                                        None => *q,
+                                    })
+                                    .collect()
+                            })
+                        })
+                        .collect()
+                })
+                .collect()
+        });
+    let targets: Vec<FrameTargets> = match &debiased {
+        Some(d) => d
+            .iter()
+            .map(|row| row.iter().map(|t| t.as_deref()).collect())
+            .collect(),
+        None => frame_targets(input, a, b),
+    };
     let bad = fit_update(
         &input.cameras,
         scales,
         c,
-        &frame_targets(input, a, b),
+        &targets,
         weights,
         loss,
         prior,
         bound,
+        roll,
     )?;
     if !settings.differential {
         return Some((bad.delta, bad.frames_used));
     }
-    let (first, last) = (input.frames[0], *input.frames.last().expect("frames"));
     let good = if a > first {
         frame_targets(input, first, a - 1)
     } else if b < last {
@@ -330,6 +568,7 @@ fn fit_segment(
         loss,
         prior,
         bound,
+        roll,
     ) {
         Some(g) => Some((bad.delta.compose(&g.delta.inverse()), bad.frames_used)),
         None => Some((bad.delta, bad.frames_used)),
@@ -396,19 +635,18 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
     // Detection, one camera at a time.
     let mut fixes: Vec<(usize, i64, i64, RigidTransform)> = Vec::new();
     let mut tests: Vec<Option<ChangeTest>> = vec![None; n];
-    let mut held: Vec<Vec<f64>> = vec![Vec::new(); n];
+    let mut held: Vec<Vec<(f64, Option<Vector3<f64>>)>> = vec![Vec::new(); n];
     let mut corrections: Vec<Option<Correction>> = vec![None; n];
     let mut moved = vec![false; n];
     let mut moved_at: Vec<Option<i64>> = vec![None; n];
-    let mut pair_tests: Vec<(usize, usize, ChangeTest, Vec<f64>)> = Vec::new();
+    let mut pair_tests: Vec<(usize, usize, ChangeTest, Vec<PairFrame>)> = Vec::new();
     let mut relative: Option<Correction> = None;
     if n >= 3 {
         for _round in 0..n - 2 {
             let mut worst: Option<ChangeTest> = None;
             for c in (0..n).filter(|&c| !moved[c]) {
                 let s = held_out_series(input, &fixes, &scales, &weights, &set, loss, c);
-                let norm: Vec<f64> = s.iter().map(|v| v * scales[c]).collect();
-                let t = test_series(&norm, &input.frames, th);
+                let t = camera_test(&s, scales[c], &input.frames, th);
                 held[c] = s;
                 if worst.as_ref().is_none_or(|w| severity(&t) > severity(w)) {
                     worst = Some(t.clone());
@@ -425,8 +663,7 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
                     }
                     let series = pair_series(input, &fixes, &set, a, b);
                     let sc = 0.5 * (scales[a] + scales[b]);
-                    let norm: Vec<f64> = series.iter().map(|v| v * sc).collect();
-                    let t = test_series(&norm, &input.frames, &th.for_pairs());
+                    let t = pair_test(&series, sc, &input.frames, th);
                     if worst.as_ref().is_none_or(|w| severity(&t) > severity(w)) {
                         worst = Some(t);
                     }
@@ -470,13 +707,7 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
         for b in a + 1..n {
             let series = pair_series(input, &[], &set, a, b);
             let s = 0.5 * (scales[a] + scales[b]);
-            let norm: Vec<f64> = series.iter().map(|v| v * s).collect();
-            pair_tests.push((
-                a,
-                b,
-                test_series(&norm, &input.frames, &th.for_pairs()),
-                series,
-            ));
+            pair_tests.push((a, b, pair_test(&series, s, &input.frames, th), series));
         }
     }
     if n == 2 {
@@ -539,7 +770,11 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
                 frame,
                 median_px: median(&vals),
                 p95_px: percentile(&vals, 95.0),
-                held_out_px: held[c].get(fi).copied().unwrap_or(f64::NAN),
+                held_out_px: held[c].get(fi).map_or(f64::NAN, |h| h.0),
+                held_out_rotation_deg: held[c]
+                    .get(fi)
+                    .and_then(|h| h.1)
+                    .map(|w| [w.x.to_degrees(), w.y.to_degrees(), w.z.to_degrees()]),
                 corrected_median_px: fixed.map(|fx| set_median(&fx[c], &set)),
             });
         }
@@ -578,8 +813,9 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
         pairs.push(PairResult {
             cameras: [input.names[a].clone(), input.names[b].clone()],
             consistent,
-            epipolar_median_px: median(&series),
-            epipolar_px: series,
+            epipolar_px: series.iter().map(|p| p.epipolar_px).collect(),
+            epipolar_median_px: median(&series.iter().map(|p| p.epipolar_px).collect::<Vec<_>>()),
+            per_frame: series,
             test,
             relative_change: if n == 2 { relative.clone() } else { None },
         });
@@ -597,7 +833,7 @@ pub fn check(input: &CheckInput, settings: &CheckSettings) -> CheckResult {
 mod tests {
     use super::*;
     use crate::calibcheck::geometry::project;
-    use nalgebra::{Rotation3, Unit, Vector3};
+    use nalgebra::{Rotation3, Unit};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -138,10 +138,13 @@ impl CostFunction for HeldCost {
     }
 }
 
-/// Holds the moved camera's centre still along `direction` (its camera frame): with only two
-/// cameras the scene's scale, i.e. the baseline's length, is not observable from the images.
+/// Holds one linear combination of the update's six parameters at zero: with only two cameras
+/// the moved camera's centre along the baseline (the scene's scale, i.e. the baseline's length,
+/// is not observable from the images) and its turn about the normal of the epipolar plane
+/// through the face (that turn moves the face along its epipolar lines, which a pair sees only
+/// as a change of depth; docs/accuracy.md).
 struct GaugeCost {
-    direction: Vector3<f64>,
+    direction: [f64; 6],
     stiffness: f64,
 }
 
@@ -158,14 +161,12 @@ impl CostFunction for GaugeCost {
         r: &mut [f64],
         jac: Option<&mut [Option<&mut [f64]>]>,
     ) -> Result<(), CostError> {
-        let t = Vector3::new(p[0][3], p[0][4], p[0][5]);
-        r[0] = self.stiffness * self.direction.dot(&t);
+        r[0] = self.stiffness * (0..6).map(|k| self.direction[k] * p[0][k]).sum::<f64>();
         if let Some(jac) = jac
             && let Some(j) = jac[0].as_deref_mut()
         {
-            j[..3].fill(0.0);
-            for k in 0..3 {
-                j[3 + k] = self.stiffness * self.direction[k];
+            for k in 0..6 {
+                j[k] = self.stiffness * self.direction[k];
             }
         }
         Ok(())
@@ -208,6 +209,38 @@ impl CostFunction for TranslationPrior {
     }
 }
 
+/// A soft prior on the update's roll (its rotation about the camera's optical axis), `w_z /
+/// sigma`: a face near the image centre gives a roll almost no lever arm (a 0.25 deg roll moves
+/// the face's landmarks by a fifth of a normalised pixel), so FaceMesh's view-dependent bias,
+/// not the knock, decides the roll of an unconstrained fit (measured in docs/accuracy.md).
+struct RollPrior {
+    sigma: f64,
+}
+
+impl CostFunction for RollPrior {
+    fn num_residuals(&self) -> usize {
+        1
+    }
+    fn parameter_block_sizes(&self) -> &[usize] {
+        &[6]
+    }
+    fn evaluate(
+        &self,
+        p: &[&[f64]],
+        r: &mut [f64],
+        jac: Option<&mut [Option<&mut [f64]>]>,
+    ) -> Result<(), CostError> {
+        r[0] = p[0][2] / self.sigma;
+        if let Some(jac) = jac
+            && let Some(j) = jac[0].as_deref_mut()
+        {
+            j.fill(0.0);
+            j[2] = 1.0 / self.sigma;
+        }
+        Ok(())
+    }
+}
+
 /// One frame's observations: per camera, its landmark targets when it saw the face.
 pub type FrameTargets<'a> = Vec<Option<&'a [[f64; 2]]>>;
 
@@ -219,7 +252,8 @@ pub struct Fitted {
     pub iterations: usize,
 }
 
-/// Fits `moved`'s update over `frames`, the other cameras held. With two cameras the centre's
+/// Fits `moved`'s update over `frames`, the other cameras held, with the priors given
+/// (translation: soft scale and hard bound, metres; roll: soft scale, radians). With two cameras the centre's
 /// motion along the baseline is held (the gauge). `None` when no frame has the moved camera and
 /// enough other views.
 #[allow(clippy::too_many_arguments)]
@@ -232,11 +266,14 @@ pub fn fit_update(
     loss_scale: f64,
     translation_sigma_m: Option<f64>,
     translation_bound_m: Option<f64>,
+    roll_sigma_rad: Option<f64>,
 ) -> Option<Fitted> {
     let mut problem = Problem::new();
     let delta = problem.add_parameter_block(&[0.0; 6]);
     let mut points = Vec::new();
     let mut used = 0;
+    // The face's centre (reference frame) on the first usable frame: the two-camera gauge.
+    let mut face_centre: Option<Vector3<f64>> = None;
     let others_needed = if cameras.len() >= 3 { 2 } else { 1 };
     for f in frames {
         let Some(moved_targets) = f[moved] else {
@@ -264,6 +301,12 @@ pub fn fit_update(
             .collect();
         let start = triangulate_frame(&views, weights, loss_scale);
         used += 1;
+        if face_centre.is_none() {
+            let pts: Vec<Vector3<f64>> = start.points.iter().flatten().copied().collect();
+            if !pts.is_empty() {
+                face_centre = Some(pts.iter().sum::<Vector3<f64>>() / pts.len() as f64);
+            }
+        }
         for (i, p) in start.points.iter().enumerate() {
             let Some(p) = p else { continue };
             let w = weights[i];
@@ -312,6 +355,9 @@ pub fn fit_update(
             )
             .ok()?;
     }
+    if let Some(sigma) = roll_sigma_rad.filter(|s| *s > 0.0 && s.is_finite()) {
+        let _ = problem.add_residual_block(RollPrior { sigma }, Loss::Trivial, &[delta]);
+    }
     if let Some(sigma) = translation_sigma_m.filter(|s| *s > 0.0) {
         let _ = problem.add_residual_block(TranslationPrior { sigma }, Loss::Trivial, &[delta]);
     }
@@ -322,14 +368,31 @@ pub fn fit_update(
             .rt_cam_ref
             .apply(&cameras[held].rt_cam_ref.inverse().translation);
         if centre.norm() > 0.0 {
+            let c = centre.normalize();
             let _ = problem.add_residual_block(
                 GaugeCost {
-                    direction: centre.normalize(),
+                    direction: [0.0, 0.0, 0.0, c.x, c.y, c.z],
                     stiffness: 1e5,
                 },
                 Loss::Trivial,
                 &[delta],
             );
+            // The turn about the epipolar plane's normal (moved camera frame): the plane
+            // through both centres and the face.
+            if let Some(x) = face_centre {
+                let normal = centre.cross(&cameras[moved].rt_cam_ref.apply(&x));
+                if normal.norm() > 0.0 {
+                    let nn = normal.normalize();
+                    let _ = problem.add_residual_block(
+                        GaugeCost {
+                            direction: [nn.x, nn.y, nn.z, 0.0, 0.0, 0.0],
+                            stiffness: 1e5,
+                        },
+                        Loss::Trivial,
+                        &[delta],
+                    );
+                }
+            }
         }
     }
     problem.set_elimination_group(&points).ok()?;
@@ -405,7 +468,10 @@ mod tests {
             .iter()
             .map(|f| f.iter().map(|t| Some(t.as_slice())).collect())
             .collect();
-        let fit = fit_update(&cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0, None, None).unwrap();
+        let fit = fit_update(
+            &cameras, &[1.0; 3], 1, &frames, &[1.0; 60], 3.0, None, None, None,
+        )
+        .unwrap();
         let err = (fit.delta.rotation.inverse() * knock.rotation)
             .angle()
             .to_degrees();

@@ -232,6 +232,86 @@ pub fn epipolar_distance(f: &Matrix3<f64>, qa: [f64; 2], qb: [f64; 2]) -> f64 {
     0.5 * (da + db)
 }
 
+/// Signed symmetric epipolar distance (pixels): [`epipolar_distance`] with the sign of
+/// `q_b^T F q_a`, fixed by `F` (a to b). A knock across the epipolar lines moves every landmark's
+/// signed distance the same way, so their mean steps while their magnitudes may not.
+pub fn signed_epipolar_distance(f: &Matrix3<f64>, qa: [f64; 2], qb: [f64; 2]) -> f64 {
+    let a = Vector3::new(qa[0], qa[1], 1.0);
+    let b = Vector3::new(qb[0], qb[1], 1.0);
+    let la = f * a;
+    let lb = f.transpose() * b;
+    let s = b.dot(&la);
+    0.5 * (s / lb.x.hypot(lb.y) + s / la.x.hypot(la.y))
+}
+
+/// The small rotation `omega` (radians, the camera frame's rotation vector, the rotation part of
+/// an update `x_moved = delta x_calibrated`) that best explains `camera`'s residuals at
+/// `points` (placed by the calibration): residual `target - projection ≈ -J [p]x omega` for the
+/// camera-frame point `p`. Robust (iteratively reweighted least squares under a Cauchy loss of
+/// scale `loss_scale` on residuals times `scale`), landmark weights `weights` (0 leaves one
+/// out). `None` with fewer than 20 usable landmarks.
+pub fn rotation_offset(
+    camera: &PinholeCamera,
+    targets: &[[f64; 2]],
+    points: &[Option<Vector3<f64>>],
+    weights: &[f64],
+    scale: f64,
+    loss_scale: f64,
+) -> Option<Vector3<f64>> {
+    let mut rows: Vec<(nalgebra::Matrix2x3<f64>, Vector2<f64>, f64)> = Vec::new();
+    for ((t, p), w) in targets.iter().zip(points).zip(weights) {
+        let (Some(p), true) = (p, *w > 0.0) else {
+            continue;
+        };
+        let pc = camera.rt_cam_ref.apply(p);
+        if pc.z <= 1e-9 {
+            continue;
+        }
+        let q = camera.project(&pc);
+        let a = -camera.project_jacobian(&pc) * skew(&pc) * scale;
+        let r = Vector2::new(t[0] - q.x, t[1] - q.y) * scale;
+        if r.iter().all(|v| v.is_finite()) {
+            rows.push((a, r, *w));
+        }
+    }
+    if rows.len() < 20 {
+        return None;
+    }
+    let mut omega = Vector3::zeros();
+    for _ in 0..8 {
+        let mut ata = Matrix3::zeros();
+        let mut atb = Vector3::zeros();
+        for (a, r, w) in &rows {
+            let e = (r - a * omega).norm() / loss_scale;
+            let k = w / (1.0 + e * e);
+            ata += a.transpose() * a * k;
+            atb += a.transpose() * r * k;
+        }
+        omega = ata.try_inverse()? * atb;
+    }
+    omega.iter().all(|v| v.is_finite()).then_some(omega)
+}
+
+/// A triangulated face's size: the median distance of the points marked in `set` from their
+/// component-wise median, with that centre. `None` with fewer than 20 points. The actor's face
+/// does not change size during a shoot, so a step in it is a change of the geometry: with two
+/// cameras, a turn of one along the baseline (invisible to the epipolar distance) changes the
+/// triangulated depth and with it the face's size.
+pub fn face_size(points: &[Option<Vector3<f64>>], set: &[bool]) -> Option<(f64, Vector3<f64>)> {
+    let pts: Vec<Vector3<f64>> = points
+        .iter()
+        .zip(set)
+        .filter_map(|(p, s)| if *s { *p } else { None })
+        .collect();
+    if pts.len() < 20 {
+        return None;
+    }
+    let comp = |k: usize| super::stats::median(&pts.iter().map(|p| p[k]).collect::<Vec<_>>());
+    let centre = Vector3::new(comp(0), comp(1), comp(2));
+    let d: Vec<f64> = pts.iter().map(|p| (p - centre).norm()).collect();
+    Some((super::stats::median(&d), centre))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -325,5 +405,52 @@ mod tests {
             let d = epipolar_distance(&f, [qa.x, qa.y], [qb.x, qb.y + 3.0]);
             assert!(d > 2.0 && d < 3.2, "{d}");
         }
+    }
+
+    #[test]
+    fn a_turned_camera_s_rotation_is_recovered_from_its_residuals() {
+        let cams = rig();
+        let pts: Vec<Option<Vector3<f64>>> = points().into_iter().map(Some).collect();
+        let omega = Vector3::new(0.003, -0.002, 0.001);
+        let turned = RigidTransform {
+            rotation: nalgebra::Rotation3::new(omega),
+            translation: Vector3::zeros(),
+        }
+        .compose(&cams[1].rt_cam_ref);
+        let mut targets: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|p| {
+                let q = project(&cams[1], &turned, p.as_ref().unwrap()).unwrap();
+                [q.x, q.y]
+            })
+            .collect();
+        // One landmark far off: the robust fit shrugs it off.
+        targets[7][1] += 30.0;
+        let w = vec![1.0; pts.len()];
+        let est = rotation_offset(&cams[1], &targets, &pts, &w, 1.0, 2.0).unwrap();
+        assert!((est - omega).norm() < 1e-4, "{est} vs {omega}");
+        let none = rotation_offset(&cams[1], &targets[..10], &pts[..10], &w, 1.0, 2.0);
+        assert!(none.is_none());
+    }
+
+    #[test]
+    fn signed_epipolar_distance_changes_sign_and_face_size_scales() {
+        let cams = rig();
+        let f = fundamental(&cams[0], &cams[1]);
+        let p = points()[3];
+        let qa = project(&cams[0], &cams[0].rt_cam_ref, &p).unwrap();
+        let qb = project(&cams[1], &cams[1].rt_cam_ref, &p).unwrap();
+        let up = signed_epipolar_distance(&f, [qa.x, qa.y], [qb.x, qb.y + 3.0]);
+        let down = signed_epipolar_distance(&f, [qa.x, qa.y], [qb.x, qb.y - 3.0]);
+        assert!(up.abs() > 2.0 && (up + down).abs() < 1e-3, "{up} {down}");
+        assert!((up.abs() - epipolar_distance(&f, [qa.x, qa.y], [qb.x, qb.y + 3.0])).abs() < 1e-12);
+        let pts: Vec<Option<Vector3<f64>>> = points().into_iter().map(Some).collect();
+        let set = vec![true; pts.len()];
+        let (s, c) = face_size(&pts, &set).unwrap();
+        let grown: Vec<Option<Vector3<f64>>> =
+            pts.iter().map(|p| p.map(|p| c + (p - c) * 1.02)).collect();
+        let (s2, c2) = face_size(&grown, &set).unwrap();
+        assert!((s2 / s - 1.02).abs() < 1e-9 && (c2 - c).norm() < 1e-9);
+        assert!(face_size(&pts, &vec![false; pts.len()]).is_none());
     }
 }

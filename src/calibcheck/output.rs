@@ -126,6 +126,7 @@ pub fn write_all(
                     "p95_px": finite(f.p95_px),
                     "held_out_px": finite(f.held_out_px),
                     "corrected_median_px": f.corrected_median_px.map(finite),
+                    "held_out_rotation_deg": f.held_out_rotation_deg,
                 })).collect::<Vec<_>>(),
             }),
         );
@@ -141,6 +142,13 @@ pub fn write_all(
                 "test": p.test,
                 "relative_change": p.relative_change.as_ref().map(correction_json),
                 "epipolar_px": p.epipolar_px.iter().map(|v| finite(*v)).collect::<Vec<_>>(),
+                "per_frame": p.per_frame.iter().map(|f| json!({
+                    "frame": f.frame,
+                    "signed_epipolar_px": finite(f.signed_epipolar_px),
+                    "face_size_mm": finite(f.face_size_mm),
+                    "face_distance_mm": finite(f.face_distance_mm),
+                    "turn_deg": [finite(f.turn_deg[0]), finite(f.turn_deg[1])],
+                })).collect::<Vec<_>>(),
             })
         })
         .collect();
@@ -192,7 +200,7 @@ pub fn markdown(manifest: &Path, result: &CheckResult) -> String {
             _ => "consistent".into(),
         };
         let test = c.test.as_ref().map_or("-".into(), |t| {
-            format!("step {:.2}, score {:.1}", t.step, t.score)
+            format!("turn {:.3} deg, score {:.1}", t.step, t.score)
         });
         let corr = c.correction.as_ref().map_or("-".into(), |k| {
             format!("{:.3} deg, {:.2} mm", k.rotation_deg, k.translation_mm)

@@ -8,19 +8,24 @@ use serde::Serialize;
 use super::stats::{median, percentile};
 
 /// What the check decides with; defaults measured in docs/accuracy.md, "Calibration check".
+///
+/// The change-point tests run on signed, per-frame estimates of a camera's rotation (degrees):
+/// with three or more cameras, each camera's rotation that explains its held-out residuals;
+/// with two, the pair's relative turn across the epipolar lines (the signed epipolar distance)
+/// and along them (the triangulated face's size).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Thresholds {
-    /// A rise of the held-out median larger than this, in normalised pixels
-    /// (`stats::REFERENCE_EYE_PX`), is a move (one-sided: a calibration made before the shoot
-    /// describes its first frames, and a knock makes them fit worse) ...
-    pub step: f64,
+    /// A step of a camera's per-frame held-out rotation longer than this, degrees ...
+    pub step_deg: f64,
     /// ... when it is also this many standard errors of the series' frame-to-frame noise.
     pub score: f64,
-    /// A series whose median over the whole shoot is above this (normalised pixels) is a
-    /// camera moved before the first frame (no change point to find).
+    /// A held-out residual median over the whole shoot above this (normalised pixels,
+    /// `stats::REFERENCE_EYE_PX`) is a camera moved before the first frame (no change point).
     pub level: f64,
-    /// The same two for a pair's epipolar-distance series (normalised pixels).
-    pub pair_step: f64,
+    /// The same three for a pair's series (its relative turn, degrees; the epipolar distance,
+    /// normalised pixels).
+    pub pair_step_deg: f64,
+    pub pair_score: f64,
     pub pair_level: f64,
     /// Frames on each side of a change point, at least.
     pub min_segment: usize,
@@ -29,7 +34,8 @@ pub struct Thresholds {
 impl Thresholds {
     pub(super) fn for_pairs(&self) -> Self {
         Self {
-            step: self.pair_step,
+            step_deg: self.pair_step_deg,
+            score: self.pair_score,
             level: self.pair_level,
             ..self.clone()
         }
@@ -39,14 +45,29 @@ impl Thresholds {
 impl Default for Thresholds {
     fn default() -> Self {
         Self {
-            step: 1.0,
-            score: 8.0,
+            step_deg: 0.1,
+            score: 12.0,
             level: 6.0,
-            pair_step: 1.0,
+            pair_step_deg: 0.05,
+            pair_score: 9.0,
             pair_level: 4.5,
-            min_segment: 2,
+            min_segment: 3,
         }
     }
+}
+
+/// What a correction's fit subtracts from the observations after the move first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Debias {
+    /// Nothing.
+    None,
+    /// From the moved camera's targets, each landmark's median held-out residual vector over
+    /// the frames before the move (three or more cameras; with two, as `Joint`).
+    HeldOut,
+    /// From every camera's targets, each landmark's median residual vector of the joint
+    /// triangulation over the frames before the move.
+    Joint,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -68,6 +89,14 @@ pub struct CheckSettings {
     /// none). The face alone cannot tell a sideways shift from a turn; a knocked camera turns
     /// on its mount and moves its centre by millimetres.
     pub translation_bound_mm: f64,
+    /// FaceMesh's view-dependent bias is per landmark and camera: what the frames before the
+    /// move show of it can be removed from the frames after before the fit (measured worse:
+    /// the bias drifts with the head's pose; off by default).
+    pub debias: Debias,
+    /// Scale of the soft prior on a correction's roll (its rotation about the optical axis),
+    /// degrees (0: none). The default, 0.001, holds the roll: the face does not determine it
+    /// (fitted free it was 0.25-0.35 deg off the truth with the same residuals; docs/accuracy.md).
+    pub roll_prior_deg: f64,
     pub thresholds: Thresholds,
 }
 
@@ -80,6 +109,8 @@ impl Default for CheckSettings {
             differential: false,
             translation_prior_mm: 2.0,
             translation_bound_mm: 0.0,
+            debias: Debias::None,
+            roll_prior_deg: 0.001,
             thresholds: Thresholds::default(),
         }
     }
@@ -121,6 +152,27 @@ pub struct CameraFrame {
     pub held_out_px: f64,
     /// The same through the corrected camera, for the frames the correction covers.
     pub corrected_median_px: Option<f64>,
+    /// The camera's rotation (rotation vector in its frame, degrees) that best explains its
+    /// held-out residuals (three or more cameras): the change-point test's series.
+    pub held_out_rotation_deg: Option<[f64; 3]>,
+}
+
+/// A pair's statistics at one frame (NaN where either camera has no observation).
+#[derive(Clone, Debug, Serialize)]
+pub struct PairFrame {
+    pub frame: i64,
+    /// Median symmetric epipolar distance, pixels.
+    pub epipolar_px: f64,
+    /// Median signed symmetric epipolar distance, pixels (sign fixed by the pair's order).
+    pub signed_epipolar_px: f64,
+    /// The face triangulated from the pair alone: its size (median distance of the landmarks
+    /// from their centre, mm) and its distance from the baseline's midpoint (mm).
+    pub face_size_mm: f64,
+    pub face_distance_mm: f64,
+    /// The pair's relative turn implied by the two (degrees): across the epipolar lines (signed
+    /// epipolar distance over the focal length) and along them (the face's relative size change
+    /// times distance over baseline, against the shoot's median size): the pair test's series.
+    pub turn_deg: [f64; 2],
 }
 
 /// An extrinsic update: `x_new = delta x_old` in camera frames.
@@ -164,11 +216,16 @@ impl Correction {
 pub struct ChangeTest {
     /// The best split (frame of the second segment's first entry).
     pub frame: Option<i64>,
+    /// Length of the step (degrees).
     pub step: f64,
     pub score: f64,
     pub noise: f64,
-    /// Median of the series over all frames.
+    /// Median of the level series (residual or epipolar magnitude, normalised pixels) over
+    /// all frames.
     pub level: f64,
+    /// The step per component of the tested series (degrees) and each component's noise.
+    pub step_components: Vec<f64>,
+    pub noise_components: Vec<f64>,
     pub significant: bool,
     /// Why it is (not) significant, in words.
     pub reason: String,
@@ -204,6 +261,7 @@ pub struct PairResult {
     /// Per frame, the median symmetric epipolar distance, pixels (NaN: not both observed).
     pub epipolar_px: Vec<f64>,
     pub epipolar_median_px: f64,
+    pub per_frame: Vec<PairFrame>,
     pub test: ChangeTest,
     /// With two cameras: the change of the second camera's pose relative to the first.
     pub relative_change: Option<Correction>,

@@ -7,19 +7,25 @@ use anyhow::{Context, bail};
 
 /// Triangulates the shoot's landmarks, finds moved cameras and writes DIR's report.
 pub(super) fn check(a: CheckArgs) -> anyhow::Result<()> {
-    use facesolve::calibcheck::{CheckRequest, analysis::CheckSettings, output::verdict};
+    use facesolve::calibcheck::{
+        CheckRequest,
+        analysis::{CheckSettings, Debias},
+        output::verdict,
+    };
     let mut settings = CheckSettings::default();
-    if let Some(v) = a.step_px {
+    if let Some(v) = a.step_deg {
         if !(v > 0.0 && v.is_finite()) {
-            bail!("--step-px must be positive, not {v}");
+            bail!("--step-deg must be positive, not {v}");
         }
-        settings.thresholds.step = v;
+        settings.thresholds.step_deg = v;
+        settings.thresholds.pair_step_deg = v;
     }
     if let Some(v) = a.score {
         if !(v > 0.0 && v.is_finite()) {
             bail!("--score must be positive, not {v}");
         }
         settings.thresholds.score = v;
+        settings.thresholds.pair_score = v;
     }
     if let Some(v) = a.translation_prior_mm {
         if !(v >= 0.0 && v.is_finite()) {
@@ -33,7 +39,18 @@ pub(super) fn check(a: CheckArgs) -> anyhow::Result<()> {
         }
         settings.translation_bound_mm = v;
     }
+    if let Some(v) = a.roll_prior_deg {
+        if v.is_nan() || v < 0.0 {
+            bail!("--roll-prior-deg must be 0 or positive, not {v}");
+        }
+        settings.roll_prior_deg = v;
+    }
     settings.differential = a.differential;
+    settings.debias = match a.debias {
+        DebiasArg::None => Debias::None,
+        DebiasArg::HeldOut => Debias::HeldOut,
+        DebiasArg::Joint => Debias::Joint,
+    };
     let request = CheckRequest {
         shoot: a.shoot.clone(),
         out: a.out.clone(),

@@ -151,11 +151,11 @@ pub struct CheckArgs {
     /// [default: OUT].
     #[arg(long)]
     observations: Option<PathBuf>,
-    /// A step of a camera's held-out residual median above this many normalised pixels (the
-    /// face scaled to a 100 px eye distance) is a move [default: docs/accuracy.md's].
+    /// A step of a camera's per-frame rotation (held out, or a pair's relative turn) longer
+    /// than this many degrees is a move [default: docs/accuracy.md's] ...
     #[arg(long)]
-    step_px: Option<f64>,
-    /// ... when it is also this many standard errors of the series' noise.
+    step_deg: Option<f64>,
+    /// ... when it is also this many standard errors of the series' noise (cameras and pairs).
     #[arg(long)]
     score: Option<f64>,
     /// Scale of the soft prior on a correction's translation, millimetres (0: none).
@@ -168,6 +168,22 @@ pub struct CheckArgs {
     /// for (FaceMesh's view-dependent bias); measured worse, docs/accuracy.md.
     #[arg(long)]
     differential: bool,
+    /// What the correction's fit removes from the frames after the move first: each
+    /// landmark's residual before the move, held out (the moved camera's, against the others)
+    /// or from the joint triangulation (every camera's), or nothing.
+    #[arg(long, value_enum, default_value = "none")]
+    debias: DebiasArg,
+    /// Scale of the soft prior on a correction's roll about the optical axis, degrees (0: a free
+    /// roll) [default: 0.001, the roll held: the face does not determine it].
+    #[arg(long)]
+    roll_prior_deg: Option<f64>,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum DebiasArg {
+    None,
+    HeldOut,
+    Joint,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
