@@ -952,11 +952,26 @@ mod tests {
         );
         let c = &r.cameras[1];
         assert_eq!(c.moved_at_frame, Some(9));
+        // The default holds the roll (the rotation about the optical axis): the turn is right
+        // about the camera's x and y axes, and its roll is zero.
         let fix = c.correction.as_ref().unwrap();
+        let w = fix.delta().rotation.scaled_axis();
+        let truth = k.rotation.scaled_axis();
+        let err = (w.xy() - truth.xy()).norm().to_degrees();
+        assert!(err < 0.05, "correction {fix:?} is {err} deg off about x, y");
+        assert!(w.z.to_degrees().abs() < 0.01, "roll held: {w}");
+        // With a free roll (here FaceMesh's bias does not change with the view, so the roll is
+        // found) the whole rotation is recovered.
+        let free = CheckSettings {
+            roll_prior_deg: 0.0,
+            ..CheckSettings::default()
+        };
+        let rf = check(&input, &free);
+        let fix = rf.cameras[1].correction.as_ref().unwrap();
         let err = (fix.delta().rotation.inverse() * k.rotation)
             .angle()
             .to_degrees();
-        assert!(err < 0.05, "correction {fix:?} is {err} deg off");
+        assert!(err < 0.05, "free-roll correction {fix:?} is {err} deg off");
         let after = c.corrected_reprojection_px.unwrap().median;
         assert!(
             after < c.reprojection_px.median,
@@ -1003,8 +1018,13 @@ mod tests {
             r.cameras.iter().all(|c| !c.moved),
             "two cameras name no camera"
         );
-        // The two-view relative change is fitted and reported; its accuracy is an open problem
-        // (docs/accuracy.md, "Calibration check"), so only its presence is checked here.
-        assert!(r.pairs[0].relative_change.is_some());
+        // The relative change: the pitch is across the epipolar lines, so the pair sees all of
+        // it (the turn along them and the roll are held).
+        let rel = r.pairs[0].relative_change.as_ref().unwrap();
+        let err = (rel.delta().rotation.inverse() * pitch.rotation)
+            .angle()
+            .to_degrees();
+        assert!(err < 0.05, "relative change {rel:?} is {err} deg off");
+        assert_eq!(rel.frames[0], 7);
     }
 }
