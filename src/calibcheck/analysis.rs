@@ -4,10 +4,11 @@
 //!    first pass measures each landmark's consistency across views and down-weights the
 //!    inconsistent ones (the jaw contour) for the second;
 //! 2. per camera and frame the reprojection residual; per pair and frame the symmetric epipolar
-//!    distance; with three or more cameras, per camera the *held-out* residual (the landmarks
-//!    triangulated from the other cameras only);
-//! 3. a change point over each camera's held-out series (three or more cameras) or the pair's
-//!    epipolar series (two): a significant step names the moved camera and the frame; its
+//!    distance, signed and unsigned, and the size of the face triangulated from the pair; with
+//!    three or more cameras, per camera the *held-out* residual (the landmarks triangulated from
+//!    the other cameras only) and the turn of the camera that explains it;
+//! 3. a change point over each camera's held-out turn (three or more cameras) and each pair's
+//!    turn across its epipolar lines: a significant step names the moved camera and the frame; its
 //!    update is fitted over the frames on the bad side with the others held, and the search
 //!    repeats with the camera corrected there, so one moved camera does not implicate others.
 //!
