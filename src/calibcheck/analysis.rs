@@ -502,7 +502,7 @@ fn fit_segment(
         Debias::HeldOut | Debias::Joint => Some(None),
         Debias::None => None,
     };
-    let debiased: Option<Vec<Vec<Option<Vec<[f64; 2]>>>>> = held_out
+    let debiased: Option<Vec<super::Row>> = held_out
         .filter(|_| a > first && before >= settings.thresholds.min_segment)
         .map(|h| {
             let bias = landmark_bias(input, scales, weights, loss, (first, a - 1), h);

@@ -165,8 +165,8 @@ impl CostFunction for GaugeCost {
         if let Some(jac) = jac
             && let Some(j) = jac[0].as_deref_mut()
         {
-            for k in 0..6 {
-                j[k] = self.stiffness * self.direction[k];
+            for (jk, dk) in j.iter_mut().zip(&self.direction) {
+                *jk = self.stiffness * dk;
             }
         }
         Ok(())
