@@ -210,9 +210,9 @@ impl CostFunction for TranslationPrior {
 }
 
 /// A soft prior on the update's roll (its rotation about the camera's optical axis), `w_z /
-/// sigma`: a face near the image centre gives a roll almost no lever arm (a 0.25 deg roll moves
-/// the face's landmarks by a fifth of a normalised pixel), so FaceMesh's view-dependent bias,
-/// not the knock, decides the roll of an unconstrained fit (measured in docs/accuracy.md).
+/// sigma`: a small face gives a roll a short lever arm, so FaceMesh's view-dependent bias, not
+/// the knock, decides the roll of an unconstrained fit (0.25-0.35 deg off the truth, with the
+/// same residuals; docs/accuracy.md).
 struct RollPrior {
     sigma: f64,
 }
