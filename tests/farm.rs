@@ -65,10 +65,15 @@ fn slurm_dry_run_then_one_chunk_task_status_and_resubmit() {
         "--keyframe-interval",
         "2",
         "--no-appearance",
+        "--refine",
+        "average",
         "--dry-run",
     ];
     let out = ok(&base);
     assert!(out.contains("3 chunk task(s) (1-2, 3-4, 5-6)"), "{out}");
+    // The temporal options reach the merge (and every chunk: the last one may assemble).
+    let merge = std::fs::read_to_string(run.join("farm/001-slurm/merge.sbatch")).unwrap();
+    assert!(merge.contains("--refine average"), "{merge}");
     assert!(out.contains("sbatch --parsable"), "{out}");
     assert!(out.contains("--dependency=afterok:"), "{out}");
     let sub = run.join("farm/001-slurm");

@@ -9,7 +9,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use facesolve::farm::{self, EngineKind, JobSpec, RunStatus};
 use facesolve::pipeline::{SolveRequest, open_run};
 
-use super::solve::SolveOptions;
+use super::solve::{SolveOptions, TemporalOptions};
 
 #[derive(Subcommand)]
 pub enum FarmCommand {
@@ -62,6 +62,9 @@ pub struct SubmitArgs {
     shot: Option<String>,
     #[command(flatten)]
     options: SolveOptions,
+    /// The temporal stage's options, for whichever task assembles the tracks.
+    #[command(flatten)]
+    temporal: TemporalOptions,
 }
 
 #[derive(Args)]
@@ -112,7 +115,7 @@ fn submit(args: SubmitArgs) -> anyhow::Result<()> {
         prepare_only: false,
         jobs: 1,
         settings: settings.clone(),
-        temporal: Default::default(),
+        temporal: args.temporal.settings()?,
         progress: false,
     };
     // Refuses a run directory holding another run's settings before anything reaches the farm.
@@ -134,7 +137,9 @@ fn submit(args: SubmitArgs) -> anyhow::Result<()> {
         program,
         shoot: absolute(&args.shoot)?,
         run: absolute(&args.out)?,
-        solve_args: args.options.to_args()?,
+        // The temporal options change only the assembly, but every task may be the one that
+        // assembles (the last chunk to finish, then the merge).
+        solve_args: [args.options.to_args()?, args.temporal.to_args()].concat(),
         shoot_frames: open.shoot_frames,
         chunk: args.chunk,
         keyframe_interval: settings.keyframe_interval,

@@ -112,6 +112,41 @@ impl TemporalOptions {
         }
         Ok(t)
     }
+
+    /// The command-line arguments that give these options back (for a farm task's command).
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a: Vec<String> = Vec::new();
+        for (name, on) in [
+            ("no-infill", self.no_infill),
+            ("jacobi", self.jacobi),
+            ("reestimate", self.reestimate),
+        ] {
+            if on {
+                a.push(format!("--{name}"));
+            }
+        }
+        let refine = self.refine.map(|r| {
+            serde_json::to_value(r)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .expect("a refinement serialises to its name")
+        });
+        for (name, value) in [
+            ("infill-sweeps", self.infill_sweeps.map(|v| v.to_string())),
+            ("refine", refine),
+            (
+                "refine-half-width",
+                self.refine_half_width.map(|v| v.to_string()),
+            ),
+            ("motion-limit", self.motion_limit.map(|v| v.to_string())),
+            ("refine-sweeps", self.refine_sweeps.map(|v| v.to_string())),
+        ] {
+            if let Some(v) = value {
+                a.extend([format!("--{name}"), v]);
+            }
+        }
+        a
+    }
 }
 
 /// The options that make a run what it is (recorded in RUN/settings.json): every process of
@@ -406,6 +441,10 @@ mod tests {
                 "0.03",
                 "--appearance-track",
                 "/abs/track.chan",
+                "--start-track",
+                "/abs/matchmove.json",
+                "--stereo-landmark-scale",
+                "1",
             ],
         ];
         for case in cases {
@@ -420,6 +459,45 @@ mod tests {
         let args = o.to_args().unwrap();
         assert!(Path::new(&args[1]).is_absolute(), "{args:?}");
         assert!(parse(&["--huber-px=-1"]).settings().is_err());
+    }
+
+    #[derive(Parser)]
+    struct WrapTemporal {
+        #[command(flatten)]
+        temporal: TemporalOptions,
+    }
+
+    fn parse_temporal(args: &[&str]) -> TemporalOptions {
+        WrapTemporal::try_parse_from(std::iter::once("x").chain(args.iter().copied()))
+            .unwrap()
+            .temporal
+    }
+
+    #[test]
+    fn temporal_options_survive_the_round_trip_through_a_task_command() {
+        let cases: Vec<Vec<&str>> = vec![
+            vec![],
+            vec!["--no-infill", "--jacobi", "--reestimate"],
+            vec![
+                "--infill-sweeps",
+                "3",
+                "--refine",
+                "plate-flow",
+                "--refine-half-width",
+                "4",
+                "--motion-limit",
+                "2.5",
+                "--refine-sweeps",
+                "1",
+            ],
+        ];
+        for case in cases {
+            let o = parse_temporal(&case);
+            let args = o.to_args();
+            let back = parse_temporal(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            assert_eq!(back, o, "{case:?} -> {args:?}");
+            assert_eq!(back.settings().unwrap(), o.settings().unwrap());
+        }
     }
 
     use std::path::Path;
