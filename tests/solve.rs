@@ -252,6 +252,8 @@ fn held_out_offsets(shoot_dir: &Path, run: &Path) -> Vec<Value> {
     ]);
     let report = json(&run.join("offsets/offsets.json"));
     assert!(run.join("offsets/offsets.md").is_file());
+    let png = std::fs::read(run.join("offsets/offsets.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"), "offsets.png is not a PNG");
     report["frames"]
         .as_array()
         .unwrap()

@@ -412,7 +412,8 @@ fn summarise(frames: &[&FrameOffsets]) -> Option<CameraSummary> {
 pub fn offsets_markdown(r: &OffsetsReport) -> String {
     let mut s = format!(
         "# Appearance offsets\n\nRun `{}` ({} appearance), rendered at `{}`; plate pixels, \
-         render minus plate, every landmark. Fitting frames: {:?} (not held out).\n\n",
+         render minus plate, every landmark. Fitting frames: {:?} (not held out).\n\n\
+         ![median offset per frame](offsets.png)\n\n",
         r.run.display(),
         r.appearance,
         r.reference.display(),
@@ -464,7 +465,70 @@ pub fn offsets_markdown(r: &OffsetsReport) -> String {
     s
 }
 
-/// Writes `offsets.json` and `offsets.md` into `dir`.
+/// `offsets.png`: per camera, each frame's median offset with the run's appearance, the
+/// procedural albedo and the render observed afresh; the fitting frames shaded.
+pub fn offsets_plot(r: &OffsetsReport) -> Result<Vec<u8>, String> {
+    use crate::report::plot::{
+        Band, PanelSpec, Series, bitmap, panel_grid, png_bytes, track_colour,
+    };
+    let cameras: Vec<&String> = r.cameras.keys().collect();
+    let (first, last) = (
+        r.frames.iter().map(|f| f.frame).min().unwrap_or(0),
+        r.frames.iter().map(|f| f.frame).max().unwrap_or(0),
+    );
+    // Every frame of the range, NaN where the camera saw no face: the line breaks there.
+    let curve = |camera: &str, pick: &dyn Fn(&FrameOffsets) -> Option<f64>| -> Vec<(f64, f64)> {
+        (first..=last)
+            .map(|frame| {
+                let v = r
+                    .frames
+                    .iter()
+                    .find(|f| f.camera == camera && f.frame == frame)
+                    .and_then(pick);
+                (frame as f64, v.unwrap_or(f64::NAN))
+            })
+            .collect()
+    };
+    let panels: Vec<PanelSpec> = cameras
+        .iter()
+        .map(|camera| {
+            let mut series = vec![Series {
+                label: format!("{} appearance", r.appearance),
+                colour: track_colour(0),
+                points: curve(camera, &|f| Some(f.run.median_px)),
+            }];
+            if r.frames.iter().any(|f| f.procedural.is_some()) {
+                series.push(Series {
+                    label: "procedural albedo".into(),
+                    colour: track_colour(1),
+                    points: curve(camera, &|f| f.procedural.map(|p| p.median_px)),
+                });
+            }
+            series.push(Series {
+                label: "render observed afresh".into(),
+                colour: track_colour(2),
+                points: curve(camera, &|f| f.own_detection.map(|p| p.median_px)),
+            });
+            PanelSpec {
+                include_zero: true,
+                title: format!("{camera}: median landmark offset at the reference pose"),
+                unit: "px".into(),
+                series,
+            }
+        })
+        .collect();
+    let bands = [Band {
+        label: "fitting frame",
+        colour: plotters::style::RGBColor(253, 224, 160),
+        frames: r.fitting_frames.clone(),
+    }];
+    let bands: Vec<Band> = bands.into_iter().filter(|b| !b.frames.is_empty()).collect();
+    let rows = panels.len().max(1) as u32;
+    let img = bitmap(900, 280 * rows, |root| panel_grid(root, 1, &panels, &bands))?;
+    png_bytes(&img)
+}
+
+/// Writes `offsets.json`, `offsets.md` and `offsets.png` into `dir`.
 pub fn write_offsets(dir: &Path, r: &OffsetsReport) -> Result<(), PipelineError> {
     std::fs::create_dir_all(dir).map_err(|e| PipelineError::File {
         path: dir.to_path_buf(),
@@ -472,7 +536,12 @@ pub fn write_offsets(dir: &Path, r: &OffsetsReport) -> Result<(), PipelineError>
     })?;
     let json = serde_json::to_string_pretty(r).expect("offsets serialise") + "\n";
     write_atomic(&dir.join("offsets.json"), json.as_bytes())?;
-    write_atomic(&dir.join("offsets.md"), offsets_markdown(r).as_bytes())
+    write_atomic(&dir.join("offsets.md"), offsets_markdown(r).as_bytes())?;
+    let png = offsets_plot(r).map_err(|e| PipelineError::File {
+        path: dir.join("offsets.png"),
+        message: e,
+    })?;
+    write_atomic(&dir.join("offsets.png"), &png)
 }
 
 #[cfg(test)]
