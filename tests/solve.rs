@@ -19,24 +19,33 @@ fn shoot() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("facesolve-solve-test-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        ok(&[
-            "synth",
-            "--preset",
-            "stereo-witness",
-            "--frames",
-            &FRAMES.to_string(),
-            "--seed",
-            "5",
-            "--size",
-            "480x360",
-            "--shutter-samples",
-            "1",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
+        synth(&dir, &[]);
         dir
     })
+}
+
+/// The tests' shoot (5 frames, 480x360, seed 5, no motion blur) into `dir`, with `extra`
+/// synth options.
+fn synth(dir: &Path, extra: &[&str]) {
+    let _ = std::fs::remove_dir_all(dir);
+    let frames = FRAMES.to_string();
+    let mut args = vec![
+        "synth",
+        "--preset",
+        "stereo-witness",
+        "--frames",
+        &frames,
+        "--seed",
+        "5",
+        "--size",
+        "480x360",
+        "--shutter-samples",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    ok(&args);
 }
 
 fn manifest() -> String {
@@ -287,23 +296,7 @@ fn fitted_appearance_offsets_are_within_the_vertex_albedo_floor(run: &Path) {
         "facesolve-solve-test-vertex-albedo-{}",
         std::process::id()
     ));
-    let _ = std::fs::remove_dir_all(&floor_shoot);
-    ok(&[
-        "synth",
-        "--preset",
-        "stereo-witness",
-        "--frames",
-        &FRAMES.to_string(),
-        "--seed",
-        "5",
-        "--size",
-        "480x360",
-        "--shutter-samples",
-        "1",
-        "--vertex-albedo",
-        "--out",
-        floor_shoot.to_str().unwrap(),
-    ]);
+    synth(&floor_shoot, &["--vertex-albedo"]);
     let floor_run = floor_shoot.join("run");
     ok(&[
         "solve",

@@ -616,6 +616,29 @@ fn choose_appearance_frames(ctx: &Context, count: usize) -> Result<Vec<i64>, Pip
     Ok(chosen)
 }
 
+/// `RUN/appearance.json`, when the run has fitted its appearance.
+pub(crate) fn read_appearance_record(
+    run: &RunDir,
+) -> Result<Option<AppearanceRecord>, PipelineError> {
+    let json = run.root.join("appearance.json");
+    let text = match std::fs::read_to_string(&json) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(PipelineError::File {
+                path: json,
+                message: e.to_string(),
+            });
+        }
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| PipelineError::File {
+            path: json,
+            message: format!("unreadable ({e}); delete it to fit the appearance again"),
+        })
+}
+
 /// The per-camera appearances of the run: fitted once and stored in RUN (so every chunk and
 /// rerun uses the same), or the procedural one when fitting is off.
 fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>>, PipelineError> {
@@ -626,16 +649,7 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
     let json = run.root.join("appearance.json");
     let raw = run.root.join("appearance_texture.f32");
     let names: Vec<String> = ctx.cameras.iter().map(|c| c.name().to_string()).collect();
-    if json.is_file() {
-        let text = std::fs::read_to_string(&json).map_err(|e| PipelineError::File {
-            path: json.clone(),
-            message: e.to_string(),
-        })?;
-        let rec: AppearanceRecord =
-            serde_json::from_str(&text).map_err(|e| PipelineError::File {
-                path: json.clone(),
-                message: format!("unreadable ({e}); delete it to fit the appearance again"),
-            })?;
+    if let Some(rec) = read_appearance_record(run)? {
         let bytes = std::fs::read(&raw).map_err(|e| PipelineError::File {
             path: raw.clone(),
             message: e.to_string(),

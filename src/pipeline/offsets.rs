@@ -14,16 +14,14 @@ use std::sync::Arc;
 use facesolve_cameras::{LinearImage, Shoot};
 use serde::{Deserialize, Serialize};
 
+use super::overlay::{render_landmarks, render_over_plate};
 use super::run::{RunDir, write_atomic};
 use super::stages::FrameView;
 use super::{
-    AppearanceRecord, Context, PipelineError, SolveSettings, appearance_for_run, frame_views,
-    load_context, track_frame_params,
+    Context, PipelineError, SolveSettings, appearance_for_run, frame_views, load_context,
+    track_frame_params,
 };
-use crate::energies::{
-    Appearance, EnergyError, LandmarkBlock, LandmarkWeights, RigBlocks, observe_plate_linear,
-};
-use crate::render::{Background, Renderer, Scene};
+use crate::energies::{Appearance, EnergyError, observe_plate_linear};
 use crate::report::track::Track;
 use crate::rig::RigParams;
 
@@ -137,61 +135,18 @@ pub struct OffsetsReport {
     pub frames: Vec<FrameOffsets>,
 }
 
-/// Landmarks of the render at `params` as the solver sees them, plate pixels.
-fn render_landmarks(
-    ctx: &Context,
-    view: &FrameView,
-    appearance: Arc<Appearance>,
-    params: &RigParams,
-) -> Result<Vec<[f64; 2]>, PipelineError> {
-    let blocks = RigBlocks::rigid();
-    let block = LandmarkBlock::new(
-        ctx.solver.rig.clone(),
-        ctx.solver.topology.clone(),
-        appearance,
-        ctx.solver.network.clone(),
-        view.pinhole,
-        view.observation.clone(),
-        &LandmarkWeights::uniform(view.observation.targets.len()),
-        blocks.clone(),
-        params.clone(),
-    )?
-    .with_plate_background(&view.plate)?;
-    let values = blocks.values(params);
-    let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
-    Ok(block.evaluate_full(&refs, &[false])?.landmarks)
-}
-
 /// Landmarks of the whole render at `params`, composited over the plate and observed afresh.
 fn observed_render_landmarks(
     ctx: &Context,
     view: &FrameView,
     params: &RigParams,
 ) -> Result<Option<Vec<[f64; 2]>>, PipelineError> {
-    let invalid =
-        |e: String| PipelineError::Invalid(format!("camera '{}' render: {e}", view.camera));
-    let mesh = ctx
-        .solver
-        .rig
-        .evaluate(params)
-        .map_err(|e| invalid(e.to_string()))?;
-    let background = Background::Image(crate::render::RgbImage::from_linear(&view.plate));
-    let scene = Scene {
-        mesh: &mesh,
-        topology: &ctx.solver.topology,
-        albedo: &view.appearance.albedo,
-        lighting: &view.appearance.lighting,
-        background: &background,
-    };
-    let render = Renderer::new(view.pinhole, view.appearance.options)
-        .render(&scene)
-        .map_err(|e| invalid(e.to_string()))?;
+    let render = render_over_plate(&ctx.solver, view, params)?;
     let image = LinearImage {
         width: view.plate.width,
         height: view.plate.height,
         channels: 3,
         data: render
-            .image()
             .pixels
             .iter()
             .flat_map(|p| p.map(|v| v as f32))
@@ -260,24 +215,11 @@ pub fn appearance_offsets(request: &OffsetsRequest) -> Result<OffsetsReport, Pip
     let ctx = load_context(shoot, &names, &run, &settings)?;
     let appearances = appearance_for_run(&ctx, &run)?;
     let procedural = Arc::new(ctx.base_appearance.clone());
-    let fitting_frames = if settings.fit_appearance {
-        let path = run.root.join("appearance.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| PipelineError::File {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
-        let rec: AppearanceRecord =
-            serde_json::from_str(&text).map_err(|e| PipelineError::File {
-                path: path.clone(),
-                message: format!("unreadable ({e})"),
-            })?;
-        if rec.frames.is_empty() {
-            vec![rec.frame]
-        } else {
-            rec.frames
-        }
-    } else {
-        Vec::new()
+    // Read back after `appearance_for_run`, which fits and stores it when the run has none.
+    let fitting_frames = match super::read_appearance_record(&run)? {
+        Some(rec) if settings.fit_appearance && rec.frames.is_empty() => vec![rec.frame],
+        Some(rec) if settings.fit_appearance => rec.frames,
+        _ => Vec::new(),
     };
     let bar = request
         .progress
@@ -300,7 +242,7 @@ pub fn appearance_offsets(request: &OffsetsRequest) -> Result<OffsetsReport, Pip
         for view in &views {
             let targets = &view.observation.targets;
             let stats = |appearance: Arc<Appearance>| -> Result<_, PipelineError> {
-                let landmarks = render_landmarks(&ctx, view, appearance, &params)?;
+                let landmarks = render_landmarks(&ctx.solver, view, appearance, &params)?;
                 OffsetStats::of(&landmarks, targets).ok_or_else(|| {
                     PipelineError::Invalid(format!(
                         "camera '{}' frame {frame}: no finite landmark on the render",

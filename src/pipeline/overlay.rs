@@ -6,20 +6,22 @@ use std::path::Path;
 use super::PipelineError;
 use super::run::write_atomic;
 use super::stages::{FrameSolver, FrameView};
-use crate::energies::{LandmarkBlock, LandmarkWeights, RigBlocks};
+use std::sync::Arc;
+
+use crate::energies::{Appearance, LandmarkBlock, LandmarkWeights, RigBlocks};
 use crate::render::{Background, Renderer, Scene};
 use crate::rig::RigParams;
 
-/// Writes the overlay of `view` at `params` to `path` (PNG, sRGB).
-pub fn write_overlay(
+/// The rig rendered at `params` through `view`'s camera with its appearance, composited over
+/// its undistorted plate (what the networks see of the render, whole-frame).
+pub fn render_over_plate(
     solver: &FrameSolver,
     view: &FrameView,
     params: &RigParams,
-    path: &Path,
-) -> Result<(), PipelineError> {
-    let invalid = |e: String| PipelineError::Invalid(format!("overlay {}: {e}", path.display()));
-    let plate = &view.plate;
-    let background = Background::Image(crate::render::RgbImage::from_linear(plate));
+) -> Result<crate::render::RgbImage, PipelineError> {
+    let invalid =
+        |e: String| PipelineError::Invalid(format!("camera '{}' render: {e}", view.camera));
+    let background = Background::Image(crate::render::RgbImage::from_linear(&view.plate));
     let mesh = solver
         .rig
         .evaluate(params)
@@ -34,37 +36,60 @@ pub fn write_overlay(
     let render = Renderer::new(view.pinhole, view.appearance.options)
         .render(&scene)
         .map_err(|e| invalid(e.to_string()))?;
-    let weights = LandmarkWeights::uniform(view.observation.targets.len());
+    Ok(render.image().clone())
+}
+
+/// The render's landmarks at `params` as the solver sees them (`appearance` composited over the
+/// plate, through the observation's fixed crop), plate pixels.
+pub fn render_landmarks(
+    solver: &FrameSolver,
+    view: &FrameView,
+    appearance: Arc<Appearance>,
+    params: &RigParams,
+) -> Result<Vec<[f64; 2]>, PipelineError> {
     let blocks = RigBlocks::rigid();
     let block = LandmarkBlock::new(
         solver.rig.clone(),
         solver.topology.clone(),
-        view.appearance.clone(),
+        appearance,
         solver.network.clone(),
         view.pinhole,
         view.observation.clone(),
-        &weights,
+        &LandmarkWeights::uniform(view.observation.targets.len()),
         blocks.clone(),
         params.clone(),
     )?
-    .with_plate_background(plate)?;
+    .with_plate_background(&view.plate)?;
     let values = blocks.values(params);
     let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
-    let eval = block.evaluate_full(&refs, &[false])?;
+    Ok(block.evaluate_full(&refs, &[false])?.landmarks)
+}
+
+/// Writes the overlay of `view` at `params` to `path` (PNG, sRGB).
+pub fn write_overlay(
+    solver: &FrameSolver,
+    view: &FrameView,
+    params: &RigParams,
+    path: &Path,
+) -> Result<(), PipelineError> {
+    let invalid = |e: String| PipelineError::Invalid(format!("overlay {}: {e}", path.display()));
+    let plate = &view.plate;
+    let render = render_over_plate(solver, view, params)?;
+    let landmarks = render_landmarks(solver, view, view.appearance.clone(), params)?;
     let (w, h) = (plate.width, plate.height);
     let srgb = |v: f64| {
         (facesolve_cameras::plate::linear_to_srgb(v.clamp(0.0, 1.0) as f32) * 255.0).round() as u8
     };
     let mut img = image::RgbImage::from_fn(w, h, |x, y| {
         let i = (y * w + x) as usize;
-        let r = render.image().pixels[i];
+        let r = render.pixels[i];
         let p = &plate.data[3 * i..3 * i + 3];
         image::Rgb(std::array::from_fn(|c| srgb(0.5 * (r[c] + p[c] as f64))))
     });
-    for (t, q) in view.observation.targets.iter().zip(&eval.landmarks) {
+    for (t, q) in view.observation.targets.iter().zip(&landmarks) {
         draw_line(&mut img, *t, *q, [255, 255, 0]);
     }
-    for (t, q) in view.observation.targets.iter().zip(&eval.landmarks) {
+    for (t, q) in view.observation.targets.iter().zip(&landmarks) {
         dot(&mut img, *t, [0, 255, 0]);
         dot(&mut img, *q, [255, 0, 0]);
     }
