@@ -207,6 +207,13 @@ pub struct SolveOptions {
     /// opening from where the cameras agree on the skin's colour, docs/pipeline.md).
     #[arg(long)]
     pub no_stereo: bool,
+    /// Keep the rig's own neutral shape: do not fit the actor's shape (a smooth correction
+    /// along the skin's normals, fitted with two or more cameras, docs/pipeline.md).
+    #[arg(long)]
+    pub no_shape: bool,
+    /// Highest degree of the shape correction's polynomial basis [default: 2].
+    #[arg(long)]
+    pub shape_degree: Option<u32>,
 }
 
 impl SolveOptions {
@@ -241,6 +248,13 @@ impl SolveOptions {
         }
         settings.stages.photometric = self.photometric;
         settings.stages.stereo = !self.no_stereo;
+        settings.shape.fit = !self.no_shape;
+        if let Some(d) = self.shape_degree {
+            if d > 6 {
+                bail!("--shape-degree must be at most 6, not {d}");
+            }
+            settings.shape.degree = d;
+        }
         if let Some(n) = self.appearance_frames {
             if n == 0 {
                 bail!("--appearance-frames must be at least 1");
@@ -272,6 +286,7 @@ impl SolveOptions {
         flag("no-appearance", self.no_appearance);
         flag("photometric", self.photometric);
         flag("no-stereo", self.no_stereo);
+        flag("no-shape", self.no_shape);
         if let Some(c) = &self.cameras {
             a.extend(["--cameras".into(), c.join(",")]);
         }
@@ -300,6 +315,7 @@ impl SolveOptions {
             "photometric-sigma",
             self.photometric_sigma.map(|v| v.to_string()),
         );
+        value("shape-degree", self.shape_degree.map(|v| v.to_string()));
         value(
             "stereo-landmark-scale",
             self.stereo_landmark_scale.map(|v| v.to_string()),

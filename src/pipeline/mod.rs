@@ -30,6 +30,7 @@ pub mod offsets;
 pub mod overlay;
 pub mod pnp;
 pub mod run;
+pub mod shape;
 pub mod stages;
 pub mod temporal;
 
@@ -118,6 +119,9 @@ pub struct SolveSettings {
     /// (refining an existing matchmove) instead of the previous frame's or the PnP pose.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_track: Option<PathBuf>,
+    /// The actor's shape correction (`shape.rs`); runs recorded before it existed had none.
+    #[serde(default = "shape::ShapeOptions::absent")]
+    pub shape: shape::ShapeOptions,
 }
 
 impl Default for SolveSettings {
@@ -132,6 +136,7 @@ impl Default for SolveSettings {
             keyframe_interval: DEFAULT_KEYFRAME_INTERVAL,
             appearance_track: None,
             start_track: None,
+            shape: shape::ShapeOptions::default(),
         }
     }
 }
@@ -371,8 +376,9 @@ pub fn solve(request: &SolveRequest) -> Result<SolveOutcome, PipelineError> {
             seconds: started.elapsed().as_secs_f64(),
         });
     }
-    let ctx = load_context(shoot, &names, &run, &request.settings)?;
+    let mut ctx = load_context(shoot, &names, &run, &request.settings)?;
     let appearances = appearance_for_run(&ctx, &run)?;
+    shape_for_run(&mut ctx, &run, &appearances)?;
     if request.prepare_only {
         let (records, missing) = collect_records(&run, first, last)?;
         return Ok(SolveOutcome {
@@ -499,6 +505,13 @@ fn load_context(
     } else {
         rig
     };
+    let rig = match read_shape_record(run)? {
+        Some(rec) => rec.apply(&rig).map_err(|message| PipelineError::File {
+            path: run.root.join("shape.json"),
+            message,
+        })?,
+        None => rig,
+    };
     let start_track = match &settings.start_track {
         Some(path) => Some(
             crate::report::track::Track::read(path)
@@ -616,6 +629,67 @@ fn choose_appearance_frames(ctx: &Context, count: usize) -> Result<Vec<i64>, Pip
     Ok(chosen)
 }
 
+/// The frames the actor's shape is fitted on: the most neutral sampled frame and, among the
+/// sampled frames with a lip gap under the median, the two turned farthest to either side in
+/// the first camera (a shape seen only from the front leaves the side of the face to the
+/// pose). Every one has a face in every camera.
+fn choose_shape_frames(ctx: &Context) -> Result<Vec<i64>, PipelineError> {
+    let (first, last) = (
+        ctx.shoot.manifest.shoot.first_frame,
+        ctx.shoot.manifest.shoot.last_frame,
+    );
+    let n = (last - first + 1) as usize;
+    let step = n.div_ceil(12).max(1);
+    // (lip gap, signed nose offset in the first camera, frame), both over the eye distance.
+    let mut sampled: Vec<(f64, f64, i64)> = Vec::new();
+    for f in (first..=last).step_by(step) {
+        let mut lip = 0.0;
+        let mut turn = None;
+        let mut ok = true;
+        for c in 0..ctx.cameras.len() {
+            match ctx.observe(c, f)?.observation {
+                Ok(o) => {
+                    let t = &o.targets;
+                    let d = |a: usize, b: usize| (t[a][0] - t[b][0]).hypot(t[a][1] - t[b][1]);
+                    let iod = d(33, 263).max(1.0);
+                    lip += d(13, 14) / iod;
+                    turn.get_or_insert((t[1][0] - 0.5 * (t[33][0] + t[263][0])) / iod);
+                }
+                Err(_) => ok = false,
+            }
+        }
+        if let (true, Some(turn)) = (ok, turn) {
+            sampled.push((lip, turn, f));
+        }
+    }
+    if sampled.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut lips: Vec<f64> = sampled.iter().map(|s| s.0).collect();
+    lips.sort_by(f64::total_cmp);
+    let median_lip = lips[lips.len() / 2];
+    let closed: Vec<&(f64, f64, i64)> = sampled.iter().filter(|s| s.0 <= median_lip).collect();
+    let neutral = closed
+        .iter()
+        .min_by(|a, b| (a.0 + a.1.abs()).total_cmp(&(b.0 + b.1.abs())))
+        .map(|s| s.2);
+    let left = closed
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|s| s.2);
+    let right = closed
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|s| s.2);
+    let mut frames: Vec<i64> = Vec::new();
+    for f in [neutral, left, right].into_iter().flatten() {
+        if !frames.contains(&f) {
+            frames.push(f);
+        }
+    }
+    Ok(frames)
+}
+
 /// `RUN/appearance.json`, when the run has fitted its appearance.
 pub(crate) fn read_appearance_record(
     run: &RunDir,
@@ -637,6 +711,86 @@ pub(crate) fn read_appearance_record(
             path: json,
             message: format!("unreadable ({e}); delete it to fit the appearance again"),
         })
+}
+
+/// `RUN/shape.json`, when the run has fitted the actor's shape.
+pub(crate) fn read_shape_record(run: &RunDir) -> Result<Option<shape::ShapeRecord>, PipelineError> {
+    let json = run.root.join("shape.json");
+    let text = match std::fs::read_to_string(&json) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(PipelineError::File {
+                path: json,
+                message: e.to_string(),
+            });
+        }
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| PipelineError::File {
+            path: json,
+            message: format!("unreadable ({e}); delete it to fit the shape again"),
+        })
+}
+
+/// Fits the actor's shape on the shape frames (where two or more cameras see them), with the
+/// fitted appearance, once per run, stores it as `RUN/shape.json` and makes it part of the
+/// solver's rig; a run that has the record already got it from `load_context`.
+fn shape_for_run(
+    ctx: &mut Context,
+    run: &RunDir,
+    appearances: &[Arc<Appearance>],
+) -> Result<(), PipelineError> {
+    let options = ctx.settings.shape.clone();
+    if !options.fit || ctx.cameras.len() < 2 || run.root.join("shape.json").exists() {
+        return Ok(());
+    }
+    let frames = choose_shape_frames(ctx)?;
+    let _span = tracing::info_span!("shape", frames = ?frames).entered();
+    let schedule: Vec<_> = stages::cold_schedule()
+        .into_iter()
+        .take(3)
+        .chain(stages::stereo_stages())
+        .collect();
+    let mut sets = Vec::new();
+    let mut used = Vec::new();
+    for &frame in &frames {
+        let (views, _) = frame_views(ctx, frame, appearances)?;
+        if views.len() < 2 {
+            continue;
+        }
+        let start = ctx
+            .pnp(&views)
+            .map(|fit| {
+                let mut p = ctx.solver.rig.neutral_params();
+                p.pose = fit.pose;
+                p
+            })
+            .unwrap_or_else(|| ctx.default_start());
+        let (p, _) = ctx.solver.solve(&views, &start, &schedule, |_| {})?;
+        sets.push((views, p));
+        used.push(frame);
+    }
+    if sets.is_empty() {
+        return Ok(());
+    }
+    let fit = shape::fit_shape(&ctx.solver, &sets, &options)?;
+    let rec = shape::record(&ctx.solver.rig, used, options.degree, &fit);
+    let rig = rec.apply(&ctx.solver.rig).map_err(PipelineError::Invalid)?;
+    write_atomic(
+        &run.root.join("shape.json"),
+        (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
+    )?;
+    tracing::info!(
+        rms_mm = rec.rms_mm,
+        max_mm = rec.max_mm,
+        initial_cost = rec.initial_cost,
+        final_cost = rec.final_cost,
+        "shape fitted"
+    );
+    ctx.solver.rig = Arc::new(rig);
+    Ok(())
 }
 
 /// The per-camera appearances of the run: fitted once and stored in RUN (so every chunk and
