@@ -13,6 +13,7 @@
 //! roll), degrees, and the translation, millimetres. `identity_offsets` removes the field's rigid
 //! part over the whole skin, so what is printed is what one view's skin still sees of it.
 
+use facesolve::pipeline::shape::vertex_normals;
 use facesolve_synthetic::{actor, identity_offsets, rigid_part, skin_vertices};
 use nalgebra::{Matrix6, Vector3, Vector6};
 
@@ -83,18 +84,4 @@ fn describe(s: &Vector6<f64>) -> String {
         w.z,
         t.norm()
     )
-}
-
-fn vertex_normals(x: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec<Vector3<f64>> {
-    let mut n = vec![Vector3::zeros(); x.len()];
-    for t in triangles {
-        let [a, b, c] = t.map(|v| v as usize);
-        let face = (x[b] - x[a]).cross(&(x[c] - x[a]));
-        for v in [a, b, c] {
-            n[v] += face;
-        }
-    }
-    n.into_iter()
-        .map(|v| v.try_normalize(1e-30).unwrap_or_else(Vector3::z))
-        .collect()
 }

@@ -28,11 +28,11 @@ use std::path::{Path, PathBuf};
 
 use facesolve::mesh::TriangleMesh;
 use facesolve::render::{Albedo, MeshTopology, Render, RenderOptions, Renderer, RgbImage, Scene};
-use facesolve::rig::{Pose, Rig, RigParams, Surface};
+use facesolve::rig::{Pose, Rig, RigParams};
 use facesolve_calib::RigidTransform;
 use facesolve_cameras::shoot::{CameraEntry, MatchmoveInfo, RigInfo, ShootInfo};
 use facesolve_cameras::{ColorEncoding, LinearImage, Plate, SampleType, ShootManifest};
-use nalgebra::{Matrix6, Vector2, Vector3, Vector6};
+use nalgebra::{Vector2, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -252,49 +252,10 @@ pub fn identity_offsets(rig: &Rig, seed: u64) -> Vec<Vector3<f64>> {
     offsets
 }
 
-/// The vertices of the rig's skin parts (every vertex if it has none).
-pub fn skin_vertices(rig: &Rig) -> Vec<usize> {
-    let mut skin = vec![false; rig.neutral().len()];
-    for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
-        for t in &rig.triangles()[part.triangles.clone()] {
-            for &v in t {
-                skin[v as usize] = true;
-            }
-        }
-    }
-    if !skin.contains(&true) {
-        return (0..skin.len()).collect();
-    }
-    (0..skin.len()).filter(|&i| skin[i]).collect()
-}
-
-/// The small rigid motion `x -> x + w x x + t` closest, in least squares over `used`, to the
-/// displacement field `d` at the points `x` (the linearised motion: a turn of 1.5 degrees differs
-/// from it by its second-order term, under 40 micrometres across a face).
-pub fn rigid_part(
-    x: &[Vector3<f64>],
-    d: &[Vector3<f64>],
-    used: &[usize],
-) -> (Vector3<f64>, Vector3<f64>) {
-    let mut ata = Matrix6::zeros();
-    let mut atb = Vector6::zeros();
-    for &i in used {
-        for axis in 0..3 {
-            let e = Vector3::ith(axis, 1.0);
-            // (w x x) . e = w . (x x e)
-            let xe = x[i].cross(&e);
-            let row = Vector6::new(xe.x, xe.y, xe.z, e.x, e.y, e.z);
-            ata += row * row.transpose();
-            atb += row * d[i][axis];
-        }
-    }
-    // Fewer than three non-collinear points leave the motion undetermined: keep the field.
-    let s = ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros);
-    (
-        Vector3::new(s[0], s[1], s[2]),
-        Vector3::new(s[3], s[4], s[5]),
-    )
-}
+/// The skin vertices and the small rigid part of a displacement field: the solver's own
+/// (`facesolve::pipeline::shape`), so the offsets' rigid part is removed as the shape fit
+/// defines it.
+pub use facesolve::pipeline::shape::{rigid_part, skin_vertices};
 
 impl Generator {
     pub fn new(options: SynthOptions) -> Result<Self, SynthError> {

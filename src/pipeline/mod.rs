@@ -629,10 +629,13 @@ fn choose_appearance_frames(ctx: &Context, count: usize) -> Result<Vec<i64>, Pip
     Ok(chosen)
 }
 
-/// The frames the actor's shape is fitted on: the most neutral sampled frame and, among the
-/// sampled frames with a lip gap under the median, the two turned farthest to either side in
-/// the first camera (a shape seen only from the front leaves the side of the face to the
-/// pose). Every one has a face in every camera.
+/// The frames the actor's shape is fitted on: of up to 12 frames sampled over the shoot with a
+/// face in every camera, those whose lip gap is under the median, ordered by how far the head
+/// is turned in the first camera; the most neutral, the two ends of that order and the frames
+/// spread evenly between them, `SHAPE_FRAMES` in all (a shape seen only from the front leaves
+/// the side of the face to the pose, and each frame's noise averages out over more).
+const SHAPE_FRAMES: usize = 5;
+
 fn choose_shape_frames(ctx: &Context) -> Result<Vec<i64>, PipelineError> {
     let (first, last) = (
         ctx.shoot.manifest.shoot.first_frame,
@@ -673,16 +676,14 @@ fn choose_shape_frames(ctx: &Context) -> Result<Vec<i64>, PipelineError> {
         .iter()
         .min_by(|a, b| (a.0 + a.1.abs()).total_cmp(&(b.0 + b.1.abs())))
         .map(|s| s.2);
-    let left = closed
-        .iter()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|s| s.2);
-    let right = closed
-        .iter()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|s| s.2);
+    let mut by_turn = closed.clone();
+    by_turn.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let spread = (0..SHAPE_FRAMES - 1).map(|k| {
+        let at = (k * (by_turn.len() - 1)) as f64 / (SHAPE_FRAMES - 2) as f64;
+        by_turn[at.round() as usize].2
+    });
     let mut frames: Vec<i64> = Vec::new();
-    for f in [neutral, left, right].into_iter().flatten() {
+    for f in neutral.into_iter().chain(spread) {
         if !frames.contains(&f) {
             frames.push(f);
         }

@@ -10,7 +10,7 @@
 //! their rays, so the offset along the normals is observable from the plates; a slide along
 //! the skin is not, and the basis does not have one.
 //!
-//! The basis (docs/energies.md, "Shape"): for every monomial `u^a v^b w^c`, `a + b + c <= degree`,
+//! The basis (docs/pipeline.md, step 5 "Shape"): for every monomial `u^a v^b w^c`, `a + b + c <= degree`,
 //! of the skin's coordinates centred on its centroid and divided by its RMS radius, the field
 //! `m(x) n(x)` over the skin vertices (`n` the area-weighted vertex normal; other parts stay),
 //! with its least-squares rigid motion over the skin removed (so it cannot turn or move the
@@ -69,13 +69,22 @@ pub struct ShapeBasis {
 const MODE_RMS_M: f64 = 1e-3;
 
 impl ShapeBasis {
-    /// The normal-polynomial basis of `degree` over `rig`'s skin (module docs).
-    pub fn new(rig: &Rig, degree: u32) -> Self {
+    /// The normal-polynomial basis of `degree` over `rig`'s skin (module docs), free of rigid
+    /// motion and orthonormal over the `observed` skin vertices (all of the skin when fewer
+    /// than 20 are given): over the skin the cameras see, a mode cannot be traded for a turn of
+    /// the head.
+    pub fn new(rig: &Rig, degree: u32, observed: &[usize]) -> Self {
         let x = rig.neutral();
-        let skin = skin_vertices(rig);
-        if skin.len() < 4 {
+        let all_skin = skin_vertices(rig);
+        if all_skin.len() < 4 {
             return Self { modes: Vec::new() };
         }
+        let observed: Vec<usize> = observed.iter().copied().filter(|&i| i < x.len()).collect();
+        let skin = if observed.len() >= 20 {
+            observed
+        } else {
+            all_skin.clone()
+        };
         let normals = vertex_normals(x, rig.triangles());
         let centre = skin.iter().map(|&i| x[i]).sum::<Vector3<f64>>() / skin.len() as f64;
         let radius = (skin
@@ -91,13 +100,13 @@ impl ShapeBasis {
                 for b in 0..=total - a {
                     let c = total - a - b;
                     let mut field = vec![Vector3::zeros(); x.len()];
-                    for &i in &skin {
+                    for &i in &all_skin {
                         let u = (x[i] - centre) / radius;
                         let m = u.x.powi(a as i32) * u.y.powi(b as i32) * u.z.powi(c as i32);
                         field[i] = normals[i] * m;
                     }
                     let (w, t) = rigid_part(x, &field, &skin);
-                    for &i in &skin {
+                    for &i in &all_skin {
                         field[i] -= w.cross(&x[i]) + t;
                     }
                     let norm0 = rms(&field, &skin);
@@ -105,7 +114,7 @@ impl ShapeBasis {
                     for m in &modes {
                         let dot = skin.iter().map(|&i| field[i].dot(&m[i])).sum::<f64>()
                             / skin.iter().map(|&i| m[i].norm_squared()).sum::<f64>();
-                        for &i in &skin {
+                        for &i in &all_skin {
                             field[i] -= m[i] * dot;
                         }
                     }
@@ -113,7 +122,7 @@ impl ShapeBasis {
                     if norm0 <= 0.0 || norm < 1e-3 * norm0 {
                         continue;
                     }
-                    for &i in &skin {
+                    for &i in &all_skin {
                         field[i] *= MODE_RMS_M / norm;
                     }
                     modes.push(field);
@@ -149,6 +158,9 @@ impl ShapeBasis {
 pub struct ShapeRecord {
     pub frames: Vec<i64>,
     pub degree: u32,
+    /// The skin vertices the cameras saw at the shape frames: the basis is rigid-free and
+    /// orthonormal over them.
+    pub observed: Vec<u32>,
     pub coefficients: Vec<f64>,
     /// The correction's size over the skin vertices, millimetres.
     pub rms_mm: f64,
@@ -160,7 +172,8 @@ pub struct ShapeRecord {
 impl ShapeRecord {
     /// The rig with this correction, or why the record does not fit `rig`.
     pub fn apply(&self, rig: &Rig) -> Result<Rig, String> {
-        let basis = ShapeBasis::new(rig, self.degree);
+        let observed: Vec<usize> = self.observed.iter().map(|&i| i as usize).collect();
+        let basis = ShapeBasis::new(rig, self.degree, &observed);
         if basis.len() != self.coefficients.len() {
             return Err(format!(
                 "holds {} coefficients; the rig's degree-{} basis has {} modes",
@@ -212,8 +225,14 @@ fn rebuild(
     })
 }
 
+/// Iterations of the joint problem per point spacing: it is small (a few frames' head poses and
+/// the coefficients) and cheap per iteration, and at the stereo stages' six it was still
+/// lowering its cost by a tenth when stopped.
+const JOINT_ITERATIONS: usize = 50;
+
 /// The correction's coefficients and the joint problem's costs.
 pub struct ShapeFit {
+    pub observed: Vec<usize>,
     pub coefficients: Vec<f64>,
     pub params: Vec<RigParams>,
     pub initial_cost: f64,
@@ -230,7 +249,8 @@ pub fn fit_shape(
     options: &ShapeOptions,
 ) -> Result<ShapeFit, PipelineError> {
     let invalid = |e: crate::solver::SolverError| PipelineError::Invalid(e.to_string());
-    let basis = ShapeBasis::new(&solver.rig, options.degree);
+    let observed = observed_vertices(&solver.rig, sets)?;
+    let basis = ShapeBasis::new(&solver.rig, options.degree, &observed);
     let k0 = solver.rig.blendshapes().len();
     let shape_rig = Arc::new(
         basis_rig(&solver.rig, &basis).map_err(|e| PipelineError::Invalid(e.to_string()))?,
@@ -254,7 +274,7 @@ pub fn fit_shape(
     let settings = &solver.settings;
     let stereo = super::stages::stereo_stages();
     let (mut initial_cost, mut final_cost) = (f64::NAN, f64::NAN);
-    for stage in stereo.iter().take(2) {
+    for stage in &stereo {
         let mut problem = Problem::new();
         let shape_block = problem.add_parameter_block(&coefficients);
         problem
@@ -339,8 +359,8 @@ pub fn fit_shape(
         }
         let summary = problem
             .solve(&SolverOptions {
-                max_iterations: ((2.0 * stage.max_iterations as f64 * settings.iteration_scale)
-                    .round() as usize)
+                max_iterations: ((JOINT_ITERATIONS as f64 * settings.iteration_scale).round()
+                    as usize)
                     .max(1),
                 function_tolerance: settings.function_tolerance,
                 initial_trust_region_radius: settings.photometric_trust_radius,
@@ -368,6 +388,7 @@ pub fn fit_shape(
         p.weights.0.truncate(k0);
     }
     Ok(ShapeFit {
+        observed,
         coefficients,
         params,
         initial_cost,
@@ -377,11 +398,12 @@ pub fn fit_shape(
 
 /// The record of a fit on `frames` of `rig`.
 pub fn record(rig: &Rig, frames: Vec<i64>, degree: u32, fit: &ShapeFit) -> ShapeRecord {
-    let d = ShapeBasis::new(rig, degree).displacement(&fit.coefficients);
+    let d = ShapeBasis::new(rig, degree, &fit.observed).displacement(&fit.coefficients);
     let skin = skin_vertices(rig);
     ShapeRecord {
         frames,
         degree,
+        observed: fit.observed.iter().map(|&i| i as u32).collect(),
         coefficients: fit.coefficients.clone(),
         rms_mm: rms(&d, &skin) * 1e3,
         max_mm: skin.iter().map(|&i| d[i].norm()).fold(0.0, f64::max) * 1e3,
@@ -390,12 +412,42 @@ pub fn record(rig: &Rig, frames: Vec<i64>, degree: u32, fit: &ShapeFit) -> Shape
     }
 }
 
+/// The skin vertices that face every camera of some shape frame within 60 degrees (the stereo
+/// block's `min_cos`), at that frame's parameters.
+fn observed_vertices(
+    rig: &Rig,
+    sets: &[(Vec<FrameView>, RigParams)],
+) -> Result<Vec<usize>, PipelineError> {
+    let skin = skin_vertices(rig);
+    let mut seen = vec![false; rig.num_vertices()];
+    for (views, p) in sets {
+        let mesh = rig
+            .evaluate(p)
+            .map_err(|e| PipelineError::Invalid(e.to_string()))?;
+        let normals = vertex_normals(&mesh.positions, rig.triangles());
+        let centres: Vec<Vector3<f64>> = views
+            .iter()
+            .map(|v| v.pinhole.rt_cam_ref.inverse().translation)
+            .collect();
+        for &i in &skin {
+            let x = mesh.positions[i];
+            if centres
+                .iter()
+                .all(|c| normals[i].dot(&(c - x).normalize()) > 0.5)
+            {
+                seen[i] = true;
+            }
+        }
+    }
+    Ok((0..seen.len()).filter(|&i| seen[i]).collect())
+}
+
 fn rms(field: &[Vector3<f64>], used: &[usize]) -> f64 {
     (used.iter().map(|&i| field[i].norm_squared()).sum::<f64>() / used.len().max(1) as f64).sqrt()
 }
 
 /// The vertices of the rig's skin parts (every vertex if it has none).
-fn skin_vertices(rig: &Rig) -> Vec<usize> {
+pub fn skin_vertices(rig: &Rig) -> Vec<usize> {
     let mut skin = vec![false; rig.num_vertices()];
     for part in rig.parts().iter().filter(|p| p.surface == Surface::Skin) {
         for t in &rig.triangles()[part.triangles.clone()] {
@@ -411,7 +463,7 @@ fn skin_vertices(rig: &Rig) -> Vec<usize> {
 }
 
 /// Area-weighted vertex normals.
-fn vertex_normals(x: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec<Vector3<f64>> {
+pub fn vertex_normals(x: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec<Vector3<f64>> {
     let mut n = vec![Vector3::zeros(); x.len()];
     for t in triangles {
         let [a, b, c] = t.map(|v| v as usize);
@@ -426,8 +478,10 @@ fn vertex_normals(x: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec<Vector3<f64
 }
 
 /// The small rigid motion `x -> x + w x x + t` closest in least squares over `used` to the
-/// displacement field `d`.
-fn rigid_part(
+/// displacement field `d` (the linearised motion: a turn of 1.5 degrees differs from it by its
+/// second-order term, under 40 micrometres across a face). Fewer than three non-collinear
+/// points leave it undetermined: zero then.
+pub fn rigid_part(
     x: &[Vector3<f64>],
     d: &[Vector3<f64>],
     used: &[usize],
@@ -435,12 +489,13 @@ fn rigid_part(
     let mut ata = Matrix6::zeros();
     let mut atb = Vector6::zeros();
     for &i in used {
-        for axis in 0..3 {
+        for (axis, di) in d[i].iter().enumerate() {
             let e = Vector3::ith(axis, 1.0);
+            // (w x x) . e = w . (x x e)
             let xe = x[i].cross(&e);
             let row = Vector6::new(xe.x, xe.y, xe.z, e.x, e.y, e.z);
             ata += row * row.transpose();
-            atb += row * d[i][axis];
+            atb += row * *di;
         }
     }
     let s = ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros);
@@ -458,7 +513,7 @@ mod tests {
     #[test]
     fn the_basis_is_orthonormal_over_the_skin_and_has_no_rigid_part() {
         let rig = Rig::demo(&DemoOptions::default()).unwrap();
-        let basis = ShapeBasis::new(&rig, 3);
+        let basis = ShapeBasis::new(&rig, 3, &[]);
         let skin = skin_vertices(&rig);
         // 20 monomials of degree <= 3; the rigid removal empties none of them on a face.
         assert!(
@@ -485,12 +540,13 @@ mod tests {
     #[test]
     fn a_record_applies_its_correction_and_refuses_another_basis() {
         let rig = Rig::demo(&DemoOptions::default()).unwrap();
-        let basis = ShapeBasis::new(&rig, 2);
+        let basis = ShapeBasis::new(&rig, 2, &[]);
         let mut coefficients = vec![0.0; basis.len()];
         coefficients[3] = 2.0;
         let rec = ShapeRecord {
             frames: vec![1],
             degree: 2,
+            observed: Vec::new(),
             coefficients,
             rms_mm: 2.0,
             max_mm: 0.0,
