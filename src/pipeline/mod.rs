@@ -9,6 +9,8 @@
 //! - [`groups`]: the stages' landmark groups, from the rig's jaw weights and regions;
 //! - [`pnp`]: the PnP baseline, which also starts the first frame;
 //! - [`appearance`]: texture and lighting fitted on a near-neutral frame;
+//! - [`shape`]: the actor's shape, a smooth correction of the rig's skin, fitted with two or
+//!   more cameras;
 //! - [`stages`]: the per-frame schedule of Dogleg problems;
 //! - [`overlay`]: render-over-plate pictures with landmark correspondences;
 //! - [`offsets`]: how far the networks see the render from the plate at a reference pose;
