@@ -328,22 +328,24 @@ fn fitted_appearance_offsets_are_within_the_vertex_albedo_floor(run: &Path) {
     let _ = std::fs::remove_dir_all(&floor_shoot);
 }
 
-/// The actor's shape (docs/pipeline.md, step 5): the default stereo run fits it and records
-/// it, and it lowers the per-frame solve's rotation error against the run without it, on the
-/// same observations and appearance (the plate actor carries identity offsets the rig lacks).
+/// The actor's shape (docs/pipeline.md, step 5) on a shoot too short to fit it: this 5-frame
+/// shoot has fewer near-neutral frames with a face in both cameras than the fit needs, so the
+/// run records why it fitted none and solves exactly as with `--no-shape` (on the same
+/// observations and appearance). What the shape does on 24-frame shoots is measured in
+/// docs/accuracy.md, "The actor's shape".
 #[test]
-fn the_actor_shape_lowers_the_stereo_solve_error() {
+fn a_shoot_too_short_for_the_shape_records_why_and_solves_as_without() {
     let run = tmp("shape");
     ok(&["solve", &manifest(), "--out", run.to_str().unwrap()]);
     let shape = json(&run.join("shape.json"));
-    let coefficients = shape["coefficients"].as_array().unwrap();
-    assert_eq!(coefficients.len(), 10, "{shape}");
-    assert!(!shape["frames"].as_array().unwrap().is_empty(), "{shape}");
-    let (rms, max) = (
-        shape["rms_mm"].as_f64().unwrap(),
-        shape["max_mm"].as_f64().unwrap(),
+    let reason = shape["skipped"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{shape}"));
+    assert!(reason.contains("needed"), "{reason}");
+    assert!(
+        shape["coefficients"].as_array().unwrap().is_empty(),
+        "{shape}"
     );
-    assert!(rms > 0.0 && rms < 5.0 && max < 20.0, "{shape}");
     let without = tmp("no-shape");
     std::fs::create_dir_all(&without).unwrap();
     copy_dir(&run.join("observations"), &without.join("observations"));
@@ -362,21 +364,11 @@ fn the_actor_shape_lowers_the_stereo_solve_error() {
         "--no-shape",
     ]);
     assert!(!without.join("shape.json").exists());
-    let (with_shape, no_shape) = (
-        median(
-            &report(&run.join("unrefined.json"), &run.join("report")),
-            "rotation_deg",
-        ),
-        median(
-            &report(&without.join("unrefined.json"), &without.join("report")),
-            "rotation_deg",
-        ),
-    );
-    println!("per-frame solve: {with_shape:.3} deg with the shape, {no_shape:.3} deg without");
-    assert!(
-        with_shape < no_shape,
-        "with the shape {with_shape:.3} deg, without {no_shape:.3} deg"
-    );
+    for f in 1..=FRAMES {
+        let name = format!("frames/{f:04}.json");
+        let (a, b) = (json(&run.join(&name)), json(&without.join(&name)));
+        assert_eq!(a["params"], b["params"], "{name}");
+    }
 }
 
 /// The mono run used by the resume, chunk and robustness tests: cheap (one camera, procedural

@@ -775,7 +775,18 @@ fn shape_for_run(
         sets.push((views, p));
         used.push(frame);
     }
-    if sets.is_empty() {
+    if sets.len() < shape::MIN_SHAPE_FRAMES {
+        let reason = format!(
+            "{} frame(s) with a face in two or more cameras to fit it on, {} needed",
+            sets.len(),
+            shape::MIN_SHAPE_FRAMES
+        );
+        tracing::info!(%reason, "no shape fitted");
+        let rec = shape::ShapeRecord::skipped(used, options.degree, reason);
+        write_atomic(
+            &run.root.join("shape.json"),
+            (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
+        )?;
         return Ok(());
     }
     let fit = shape::fit_shape(&ctx.solver, &sets, &options)?;

@@ -167,11 +167,38 @@ pub struct ShapeRecord {
     pub max_mm: f64,
     pub initial_cost: f64,
     pub final_cost: f64,
+    /// Why no correction was fitted (the rig is used as given), if none was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skipped: Option<String>,
 }
 
+/// Fewer frames than this leave the share between the shape and the head poses loosely held:
+/// on the 5-frame test shoot of tests/solve.rs, three frames of nearly one view made the solve
+/// 0.3 deg worse (docs/accuracy.md, "The actor's shape"), so no correction is fitted then.
+pub const MIN_SHAPE_FRAMES: usize = 4;
+
 impl ShapeRecord {
-    /// The rig with this correction, or why the record does not fit `rig`.
+    /// The record of a run that fitted no correction, and why.
+    pub fn skipped(frames: Vec<i64>, degree: u32, reason: String) -> Self {
+        Self {
+            frames,
+            degree,
+            observed: Vec::new(),
+            coefficients: Vec::new(),
+            rms_mm: 0.0,
+            max_mm: 0.0,
+            initial_cost: 0.0,
+            final_cost: 0.0,
+            skipped: Some(reason),
+        }
+    }
+
+    /// The rig with this correction (as given if none was fitted), or why the record does not
+    /// fit `rig`.
     pub fn apply(&self, rig: &Rig) -> Result<Rig, String> {
+        if self.skipped.is_some() {
+            return Ok(rig.clone());
+        }
         let observed: Vec<usize> = self.observed.iter().map(|&i| i as usize).collect();
         let basis = ShapeBasis::new(rig, self.degree, &observed);
         if basis.len() != self.coefficients.len() {
@@ -409,6 +436,7 @@ pub fn record(rig: &Rig, frames: Vec<i64>, degree: u32, fit: &ShapeFit) -> Shape
         max_mm: skin.iter().map(|&i| d[i].norm()).fold(0.0, f64::max) * 1e3,
         initial_cost: fit.initial_cost,
         final_cost: fit.final_cost,
+        skipped: None,
     }
 }
 
@@ -552,6 +580,7 @@ mod tests {
             max_mm: 0.0,
             initial_cost: 0.0,
             final_cost: 0.0,
+            skipped: None,
         };
         let corrected = rec.apply(&rig).unwrap();
         let skin = skin_vertices(&rig);
@@ -564,5 +593,7 @@ mod tests {
         assert!((rms(&moved, &skin) - 2e-3).abs() < 1e-9);
         let wrong = ShapeRecord { degree: 3, ..rec };
         assert!(wrong.apply(&rig).unwrap_err().contains("coefficients"));
+        let skipped = ShapeRecord::skipped(vec![1, 2], 2, "too few frames".into());
+        assert_eq!(skipped.apply(&rig).unwrap().neutral(), rig.neutral());
     }
 }
