@@ -257,6 +257,13 @@ fn rebuild(
 /// lowering its cost by a tenth when stopped.
 const JOINT_ITERATIONS: usize = 50;
 
+/// The landmarks' weight in the joint problem, relative to the landmark stages' (the stereo
+/// stages keep them at `stereo_landmark_scale`, 0.3): they hold the head poses where the
+/// networks see them, so the shape cannot take over a near-rigid share of the poses. Measured
+/// on seeds 41-44 (docs/accuracy.md, "The actor's shape"): mean 0.450 deg against 0.463 at 0.3,
+/// worst seed 0.533 against 0.662 deg.
+const JOINT_LANDMARK_SCALE: f64 = 1.0;
+
 /// The correction's coefficients and the joint problem's costs.
 pub struct ShapeFit {
     pub observed: Vec<usize>,
@@ -268,7 +275,8 @@ pub struct ShapeFit {
 
 /// Fits the shape coefficients together with each frame's head pose and jaw opening, over the
 /// stereo blocks of every camera pair of every frame (coarse to fine, as the stereo stages) and
-/// the landmarks at the stereo stages' weight (which hold the slide along the skin). `sets`:
+/// the landmarks at `JOINT_LANDMARK_SCALE` (which hold the slide along the skin and the
+/// poses), their edge term as in the stereo stages. `sets`:
 /// each frame's views and its parameters after the stereo stages.
 pub fn fit_shape(
     solver: &FrameSolver,
@@ -321,7 +329,7 @@ pub fn fit_shape(
         let weights = solver
             .groups
             .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight)
-            .scaled(settings.stereo_landmark_scale);
+            .scaled(JOINT_LANDMARK_SCALE);
         let stereo_options = StereoOptions {
             spacing_px: stage.stereo_spacing_px,
             sigma: settings.stereo_sigma,
