@@ -369,6 +369,10 @@ fn a_shoot_too_short_for_the_shape_records_why_and_solves_as_without() {
         let (a, b) = (json(&run.join(&name)), json(&without.join(&name)));
         assert_eq!(a["params"], b["params"], "{name}");
     }
+    // A damaged record is an error naming it, not a silent refit or a panic.
+    std::fs::write(run.join("shape.json"), "{ not json").unwrap();
+    let e = fails(&["solve", &manifest(), "--out", run.to_str().unwrap()]);
+    assert!(e.contains("shape.json") && e.contains("unreadable"), "{e}");
 }
 
 /// The mono run used by the resume, chunk and robustness tests: cheap (one camera, procedural
