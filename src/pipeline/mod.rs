@@ -230,6 +230,18 @@ impl Context {
         }
     }
 
+    /// The neutral rig at the joint PnP pose of `views`, or the forward-facing default where
+    /// PnP fails.
+    fn pnp_start(&self, views: &[FrameView]) -> RigParams {
+        self.pnp(views)
+            .map(|fit| {
+                let mut p = self.solver.rig.neutral_params();
+                p.pose = fit.pose;
+                p
+            })
+            .unwrap_or_else(|| self.default_start())
+    }
+
     /// The rig facing the reference camera: the manifest's forward-facing default.
     fn default_start(&self) -> RigParams {
         let mut p = self.solver.rig.neutral_params();
@@ -697,28 +709,22 @@ fn choose_shape_frames(ctx: &Context) -> Result<Vec<i64>, PipelineError> {
 pub(crate) fn read_appearance_record(
     run: &RunDir,
 ) -> Result<Option<AppearanceRecord>, PipelineError> {
-    let json = run.root.join("appearance.json");
-    let text = match std::fs::read_to_string(&json) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => {
-            return Err(PipelineError::File {
-                path: json,
-                message: e.to_string(),
-            });
-        }
-    };
-    serde_json::from_str(&text)
-        .map(Some)
-        .map_err(|e| PipelineError::File {
-            path: json,
-            message: format!("unreadable ({e}); delete it to fit the appearance again"),
-        })
+    read_run_record(run, "appearance.json", "the appearance")
 }
 
 /// `RUN/shape.json`, when the run has fitted the actor's shape.
 pub(crate) fn read_shape_record(run: &RunDir) -> Result<Option<shape::ShapeRecord>, PipelineError> {
-    let json = run.root.join("shape.json");
+    read_run_record(run, "shape.json", "the shape")
+}
+
+/// A JSON record a run fits once (`None` before it has), or an error naming the file and
+/// saying that deleting it fits `what` again.
+fn read_run_record<T: serde::de::DeserializeOwned>(
+    run: &RunDir,
+    name: &str,
+    what: &str,
+) -> Result<Option<T>, PipelineError> {
+    let json = run.root.join(name);
     let text = match std::fs::read_to_string(&json) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -733,7 +739,7 @@ pub(crate) fn read_shape_record(run: &RunDir) -> Result<Option<shape::ShapeRecor
         .map(Some)
         .map_err(|e| PipelineError::File {
             path: json,
-            message: format!("unreadable ({e}); delete it to fit the shape again"),
+            message: format!("unreadable ({e}); delete it to fit {what} again"),
         })
 }
 
@@ -763,46 +769,36 @@ fn shape_for_run(
         if views.len() < 2 {
             continue;
         }
-        let start = ctx
-            .pnp(&views)
-            .map(|fit| {
-                let mut p = ctx.solver.rig.neutral_params();
-                p.pose = fit.pose;
-                p
-            })
-            .unwrap_or_else(|| ctx.default_start());
+        let start = ctx.pnp_start(&views);
         let (p, _) = ctx.solver.solve(&views, &start, &schedule, |_| {})?;
         sets.push((views, p));
         used.push(frame);
     }
-    if sets.len() < shape::MIN_SHAPE_FRAMES {
+    let rec = if sets.len() < shape::MIN_SHAPE_FRAMES {
         let reason = format!(
             "{} frame(s) with a face in two or more cameras to fit it on, {} needed",
             sets.len(),
             shape::MIN_SHAPE_FRAMES
         );
         tracing::info!(%reason, "no shape fitted");
-        let rec = shape::ShapeRecord::skipped(used, options.degree, reason);
-        write_atomic(
-            &run.root.join("shape.json"),
-            (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
-        )?;
-        return Ok(());
-    }
-    let fit = shape::fit_shape(&ctx.solver, &sets, &options)?;
-    let rec = shape::record(&ctx.solver.rig, used, options.degree, &fit);
+        shape::ShapeRecord::skipped(used, options.degree, reason)
+    } else {
+        let fit = shape::fit_shape(&ctx.solver, &sets, &options)?;
+        let rec = shape::record(&ctx.solver.rig, used, options.degree, &fit);
+        tracing::info!(
+            rms_mm = rec.rms_mm,
+            max_mm = rec.max_mm,
+            initial_cost = rec.initial_cost,
+            final_cost = rec.final_cost,
+            "shape fitted"
+        );
+        rec
+    };
     let rig = rec.apply(&ctx.solver.rig).map_err(PipelineError::Invalid)?;
     write_atomic(
         &run.root.join("shape.json"),
         (serde_json::to_string_pretty(&rec).expect("serialises") + "\n").as_bytes(),
     )?;
-    tracing::info!(
-        rms_mm = rec.rms_mm,
-        max_mm = rec.max_mm,
-        initial_cost = rec.initial_cost,
-        final_cost = rec.final_cost,
-        "shape fitted"
-    );
     ctx.solver.rig = Arc::new(rig);
     Ok(())
 }
@@ -876,14 +872,7 @@ fn appearance_for_run(ctx: &Context, run: &RunDir) -> Result<Vec<Arc<Appearance>
                     .join("; ")
             )));
         }
-        let mut params = ctx
-            .pnp(&views)
-            .map(|fit| {
-                let mut p = ctx.solver.rig.neutral_params();
-                p.pose = fit.pose;
-                p
-            })
-            .unwrap_or_else(|| ctx.default_start());
+        let mut params = ctx.pnp_start(&views);
         if let Some((path, track)) = &track {
             let f = track
                 .frames

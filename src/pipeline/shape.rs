@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use super::PipelineError;
 use super::stages::{FrameSolver, FrameView};
-use crate::energies::{LandmarkBlock, PriorBlock, RigBlock, RigBlocks, StereoBlock, StereoOptions};
+use crate::energies::{PriorBlock, RigBlock, RigBlocks};
 use crate::rig::{Blendshape, Rig, RigData, RigParams, Surface};
 use crate::solver::{Loss, Problem, SolverOptions};
 
@@ -330,11 +330,6 @@ pub fn fit_shape(
             .groups
             .weights(stage.rim_weight, stage.jaw_weight, stage.mouth_weight)
             .scaled(JOINT_LANDMARK_SCALE);
-        let stereo_options = StereoOptions {
-            spacing_px: stage.stereo_spacing_px,
-            sigma: settings.stereo_sigma,
-            ..Default::default()
-        };
         let mut frame_ids = Vec::new();
         for ((views, _), p) in sets.iter().zip(&params) {
             let mut base = p.clone();
@@ -349,46 +344,20 @@ pub fn fit_shape(
                 .set_bounds(ids[2], &[-3f64.to_radians()], &[35f64.to_radians()])
                 .map_err(invalid)?;
             for v in views {
-                let block = LandmarkBlock::new(
-                    shape_rig.clone(),
-                    solver.topology.clone(),
-                    v.appearance.clone(),
-                    solver.network.clone(),
-                    v.pinhole,
-                    v.observation.clone(),
-                    &weights,
-                    blocks.clone(),
-                    base.clone(),
-                )?
-                .with_plate_background(&v.plate)?
-                .with_landmark_loss(Loss::Huber(settings.huber_px))
-                .with_edges(
-                    &solver.groups.edges,
-                    stage.edge_weight * settings.stereo_landmark_scale,
-                );
+                let block = solver
+                    .landmark_block_on(&shape_rig, v, &weights, &blocks, &base)?
+                    .with_edges(
+                        &solver.groups.edges,
+                        stage.edge_weight * settings.stereo_landmark_scale,
+                    );
                 problem
                     .add_residual_block(block, Loss::Trivial, &ids)
                     .map_err(invalid)?;
             }
-            for (i, a) in views.iter().enumerate() {
-                for b in &views[i + 1..] {
-                    let block = StereoBlock::new(
-                        shape_rig.clone(),
-                        &solver.topology,
-                        &a.appearance,
-                        [a.pinhole, b.pinhole],
-                        [&a.plate, &b.plate],
-                        blocks.clone(),
-                        base.clone(),
-                        &stereo_options,
-                        (format!("{}+{}", a.camera, b.camera), a.observation.frame),
-                    )?
-                    .with_point_loss(Loss::Huber(settings.stereo_huber))
-                    .with_weight(stage.stereo_weight);
-                    problem
-                        .add_residual_block(block, Loss::Trivial, &ids)
-                        .map_err(invalid)?;
-                }
+            for block in solver.stereo_blocks_on(&shape_rig, views, stage, &blocks, &base)? {
+                problem
+                    .add_residual_block(block, Loss::Trivial, &ids)
+                    .map_err(invalid)?;
             }
             frame_ids.push(ids);
         }

@@ -451,8 +451,20 @@ impl FrameSolver {
         blocks: &RigBlocks,
         params: &RigParams,
     ) -> Result<LandmarkBlock, PipelineError> {
+        self.landmark_block_on(&self.rig, v, weights, blocks, params)
+    }
+
+    /// The same on `rig` (this solver's rig with extra shapes, for the shape fit).
+    pub(crate) fn landmark_block_on(
+        &self,
+        rig: &Arc<Rig>,
+        v: &FrameView,
+        weights: &crate::energies::LandmarkWeights,
+        blocks: &RigBlocks,
+        params: &RigParams,
+    ) -> Result<LandmarkBlock, PipelineError> {
         Ok(LandmarkBlock::new(
-            self.rig.clone(),
+            rig.clone(),
             self.topology.clone(),
             v.appearance.clone(),
             self.network.clone(),
@@ -487,6 +499,44 @@ impl FrameSolver {
             total += 0.5 * eval.residuals.iter().map(|r| r * r).sum::<f64>();
         }
         Ok(total)
+    }
+
+    /// One stereo block per pair of `views` under `stage`'s spacing and weight, on `rig`.
+    pub(crate) fn stereo_blocks_on(
+        &self,
+        rig: &Arc<Rig>,
+        views: &[FrameView],
+        stage: &Stage,
+        blocks: &RigBlocks,
+        params: &RigParams,
+    ) -> Result<Vec<StereoBlock>, PipelineError> {
+        let s = &self.settings;
+        let options = StereoOptions {
+            spacing_px: stage.stereo_spacing_px,
+            sigma: s.stereo_sigma,
+            ..Default::default()
+        };
+        let mut out = Vec::new();
+        for (i, a) in views.iter().enumerate() {
+            for b in &views[i + 1..] {
+                out.push(
+                    StereoBlock::new(
+                        rig.clone(),
+                        &self.topology,
+                        &a.appearance,
+                        [a.pinhole, b.pinhole],
+                        [&a.plate, &b.plate],
+                        blocks.clone(),
+                        params.clone(),
+                        &options,
+                        (format!("{}+{}", a.camera, b.camera), a.observation.frame),
+                    )?
+                    .with_point_loss(Loss::Huber(s.stereo_huber))
+                    .with_weight(stage.stereo_weight),
+                );
+            }
+        }
+        Ok(out)
     }
 
     fn solve_stage(
@@ -567,31 +617,10 @@ impl FrameSolver {
             }
         }
         if stage.stereo_weight > 0.0 {
-            let s = &self.settings;
-            let options = StereoOptions {
-                spacing_px: stage.stereo_spacing_px,
-                sigma: s.stereo_sigma,
-                ..Default::default()
-            };
-            for (i, a) in views.iter().enumerate() {
-                for b in &views[i + 1..] {
-                    let block = StereoBlock::new(
-                        self.rig.clone(),
-                        &self.topology,
-                        &a.appearance,
-                        [a.pinhole, b.pinhole],
-                        [&a.plate, &b.plate],
-                        blocks.clone(),
-                        params.clone(),
-                        &options,
-                        (format!("{}+{}", a.camera, b.camera), a.observation.frame),
-                    )?
-                    .with_point_loss(Loss::Huber(s.stereo_huber))
-                    .with_weight(stage.stereo_weight);
-                    problem
-                        .add_residual_block(block, Loss::Trivial, &ids)
-                        .map_err(invalid)?;
-                }
+            for block in self.stereo_blocks_on(&self.rig, views, stage, &blocks, params)? {
+                problem
+                    .add_residual_block(block, Loss::Trivial, &ids)
+                    .map_err(invalid)?;
             }
         }
         if stage.pose_prior
