@@ -137,6 +137,13 @@ fn stereo_solve_writes_its_run_and_reruns_from_cache() {
     assert!(trans < 6.0, "translation {trans} mm");
     let run_json = json(&run.join("run.json"));
     assert!(run_json["seconds_per_frame_per_camera"].as_f64().unwrap() > 0.0);
+    // The speed figure names the kernels it ran on, not only what the CPU has.
+    let engine = facesolve::networks::EngineKind::from_env().unwrap();
+    assert_eq!(run_json["network_engine"]["engine"], engine.name());
+    if engine == facesolve::networks::EngineKind::Native {
+        let kernels = facesolve::networks::Kernels::from_env().unwrap();
+        assert_eq!(run_json["network_engine"]["kernels"], kernels.name());
+    }
     // Frame 2 of this shoot is hidden by the hand: failed, with each camera's reason.
     let hidden = json(&run.join("frames/0002.json"));
     assert!(

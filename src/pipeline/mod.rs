@@ -1296,6 +1296,18 @@ fn cpu_features() -> Vec<&'static str> {
     f
 }
 
+/// The network engine and kernel set the run's networks were asked for (`FACESOLVE_ENGINE`,
+/// `FACESOLVE_KERNELS`; a bad value fails the networks' load before any frame is solved), so a
+/// speed figure names the kernels it ran on, not only what the CPU could run.
+fn network_engine() -> serde_json::Value {
+    use crate::networks::native::{EngineKind, Kernels};
+    let engine = EngineKind::from_env().unwrap_or(EngineKind::Native);
+    let kernels = (engine == EngineKind::Native)
+        .then(|| Kernels::from_env().ok().map(Kernels::name))
+        .flatten();
+    serde_json::json!({"engine": engine.name(), "kernels": kernels})
+}
+
 /// What the temporal stage did, for `run.json`.
 #[derive(Clone, Debug, Default, Serialize)]
 struct TemporalSummary {
@@ -1614,6 +1626,7 @@ fn assemble(
         "seconds_per_frame": if solved > 0 { all.seconds / solved as f64 } else { 0.0 },
         "temporal": temporal_summary,
         "cpu_features": cpu_features(),
+        "network_engine": network_engine(),
     });
     write_atomic(
         &run.root.join("run.json"),
