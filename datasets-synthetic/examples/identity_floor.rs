@@ -12,19 +12,36 @@
 //! free). Prints the rotation's size and its components in the rig frame (x: pitch, y: yaw, z:
 //! roll), degrees, and the translation, millimetres. `identity_offsets` removes the field's rigid
 //! part over the whole skin, so what is printed is what one view's skin still sees of it.
+//!
+//! `--shape DEGREE` (repeatable) adds, per view, what is left after the best shape correction of
+//! that degree (`facesolve::pipeline::shape::ShapeBasis` on the same vertices): the offsets'
+//! normal component fitted jointly by the basis and a rigid motion (point to plane), printing
+//! the rigid motion (the turn a surface fit with a perfect shape step would still make) and the
+//! share of the normal component's RMS the basis leaves unexplained. Then, per seed and degree,
+//! the same fitted over the five views at once, one rigid motion per view and one shape shared
+//! by them (as the shape step fits several frames): each view's turn.
 
-use facesolve::pipeline::shape::vertex_normals;
+use facesolve::pipeline::shape::{ShapeBasis, vertex_normals};
 use facesolve_synthetic::{actor, identity_offsets, rigid_part, skin_vertices};
-use nalgebra::{Matrix6, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Matrix6, Vector3, Vector6};
 
 fn main() -> anyhow::Result<()> {
-    let seeds: Vec<u64> = std::env::args()
-        .skip(1)
-        .map(|s| s.parse())
-        .collect::<Result<_, _>>()
-        .map_err(|e| anyhow::anyhow!("seeds must be integers: {e}"))?;
+    let usage = "usage: identity_floor [--shape DEGREE ...] SEED [SEED ...]";
+    let (mut seeds, mut degrees) = (Vec::<u64>::new(), Vec::<u32>::new());
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        if a == "--shape" {
+            let d = args.next().ok_or_else(|| anyhow::anyhow!("{usage}"))?;
+            degrees.push(d.parse().map_err(|e| anyhow::anyhow!("--shape {d}: {e}"))?);
+        } else {
+            seeds.push(
+                a.parse()
+                    .map_err(|e| anyhow::anyhow!("seed {a}: {e}; {usage}"))?,
+            );
+        }
+    }
     if seeds.is_empty() {
-        anyhow::bail!("usage: identity_floor SEED [SEED ...]");
+        anyhow::bail!("{usage}");
     }
     let rig = actor::plate_rig(1, false)?;
     let x = rig.neutral();
@@ -33,19 +50,52 @@ fn main() -> anyhow::Result<()> {
     for i in skin_vertices(&rig) {
         skin[i] = true;
     }
-    println!("seed  yaw  | point-to-point: |w| (x, y, z) deg, |t| mm | point-to-plane: same");
+    let shape_header: String = degrees
+        .iter()
+        .map(|d| format!(" | after a degree-{d} shape: same, unexplained %"))
+        .collect();
+    println!(
+        "seed  yaw  | point-to-point: |w| (x, y, z) deg, |t| mm | point-to-plane: same{shape_header}"
+    );
+    let yaws = [-20.0f64, -10.0, 0.0, 10.0, 20.0];
+    let seen = |yaw_deg: f64| -> Vec<usize> {
+        let view = Vector3::new(yaw_deg.to_radians().sin(), 0.0, yaw_deg.to_radians().cos());
+        (0..x.len())
+            .filter(|&i| skin[i] && normals[i].dot(&view) > 0.5)
+            .collect()
+    };
     for seed in seeds {
         let d = identity_offsets(&rig, seed);
-        for yaw_deg in [-20.0f64, -10.0, 0.0, 10.0, 20.0] {
-            let view = Vector3::new(yaw_deg.to_radians().sin(), 0.0, yaw_deg.to_radians().cos());
-            let used: Vec<usize> = (0..x.len())
-                .filter(|&i| skin[i] && normals[i].dot(&view) > 0.5)
+        for &degree in &degrees {
+            let views: Vec<Vec<usize>> = yaws.iter().map(|&y| seen(y)).collect();
+            let mut all: Vec<usize> = views.concat();
+            all.sort_unstable();
+            all.dedup();
+            let basis = ShapeBasis::new(&rig, degree, &all);
+            let turns = jointly(x, &normals, &d, &views, &basis);
+            let listed: Vec<String> = yaws
+                .iter()
+                .zip(&turns)
+                .map(|(y, t)| format!("{y:+.0}: {}", describe(t)))
                 .collect();
+            println!(
+                "{seed:>4} all five views, degree-{degree} shape | {}",
+                listed.join(" | ")
+            );
+        }
+        for yaw_deg in yaws {
+            let used = seen(yaw_deg);
             let (w, t) = rigid_part(x, &d, &used);
             let p2p = Vector6::new(w.x, w.y, w.z, t.x, t.y, t.z);
             let p2l = point_to_plane(x, &normals, &d, &used);
+            let mut shaped = String::new();
+            for &degree in &degrees {
+                let basis = ShapeBasis::new(&rig, degree, &used);
+                let (rigid, unexplained) = with_shape(x, &normals, &d, &used, &basis);
+                shaped += &format!(" | {}, {:.0}", describe(&rigid), 100.0 * unexplained);
+            }
             println!(
-                "{seed:>4} {yaw_deg:>+5.0}  | {} | {}",
+                "{seed:>4} {yaw_deg:>+5.0}  | {} | {}{shaped}",
                 describe(&p2p),
                 describe(&p2l)
             );
@@ -71,6 +121,77 @@ fn point_to_plane(
         atb += row * n.dot(&d[i]);
     }
     ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros)
+}
+
+/// The offsets' normal component fitted over `used` by a rigid motion and the shape basis
+/// together (least squares): the rigid motion, and the residual's RMS over the component's.
+fn with_shape(
+    x: &[Vector3<f64>],
+    normals: &[Vector3<f64>],
+    d: &[Vector3<f64>],
+    used: &[usize],
+    basis: &ShapeBasis,
+) -> (Vector6<f64>, f64) {
+    let k = basis.len();
+    let mut a = DMatrix::zeros(used.len(), 6 + k);
+    let mut b = DVector::zeros(used.len());
+    for (row, &i) in used.iter().enumerate() {
+        let (n, xn) = (normals[i], x[i].cross(&normals[i]));
+        for (c, v) in [xn.x, xn.y, xn.z, n.x, n.y, n.z].into_iter().enumerate() {
+            a[(row, c)] = v;
+        }
+        for (m, mode) in basis.modes.iter().enumerate() {
+            a[(row, 6 + m)] = mode[i].dot(&n);
+        }
+        b[row] = n.dot(&d[i]);
+    }
+    let solved = a
+        .clone()
+        .svd(true, true)
+        .solve(&b, 1e-12)
+        .unwrap_or_else(|_| DVector::zeros(6 + k));
+    let residual = &a * &solved - &b;
+    let unexplained = residual.norm() / b.norm().max(f64::MIN_POSITIVE);
+    (
+        Vector6::from_iterator(solved.iter().take(6).copied()),
+        unexplained,
+    )
+}
+
+/// The offsets' normal component over several views' vertices, fitted by one rigid motion per
+/// view and one shape for all (least squares): each view's rigid motion.
+fn jointly(
+    x: &[Vector3<f64>],
+    normals: &[Vector3<f64>],
+    d: &[Vector3<f64>],
+    views: &[Vec<usize>],
+    basis: &ShapeBasis,
+) -> Vec<Vector6<f64>> {
+    let (k, nv) = (basis.len(), views.len());
+    let rows: usize = views.iter().map(Vec::len).sum();
+    let mut a = DMatrix::zeros(rows, 6 * nv + k);
+    let mut b = DVector::zeros(rows);
+    let mut row = 0;
+    for (v, used) in views.iter().enumerate() {
+        for &i in used {
+            let (n, xn) = (normals[i], x[i].cross(&normals[i]));
+            for (c, value) in [xn.x, xn.y, xn.z, n.x, n.y, n.z].into_iter().enumerate() {
+                a[(row, 6 * v + c)] = value;
+            }
+            for (m, mode) in basis.modes.iter().enumerate() {
+                a[(row, 6 * nv + m)] = mode[i].dot(&n);
+            }
+            b[row] = n.dot(&d[i]);
+            row += 1;
+        }
+    }
+    let solved = a
+        .svd(true, true)
+        .solve(&b, 1e-12)
+        .unwrap_or_else(|_| DVector::zeros(6 * nv + k));
+    (0..nv)
+        .map(|v| Vector6::from_iterator(solved.iter().skip(6 * v).take(6).copied()))
+        .collect()
 }
 
 fn describe(s: &Vector6<f64>) -> String {
