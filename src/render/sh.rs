@@ -100,13 +100,13 @@ impl ShadePolynomial {
     pub fn shade(&self, n: &Vector3<f64>) -> [f64; 3] {
         let (x, y, z) = (n.x, n.y, n.z);
         let m = [1.0, y, z, x, x * y, y * z, z * z, x * z, x * x - y * y];
-        // Two partial sums halve the chain of dependent additions (a per-pixel hot path).
-        let k = &self.k;
-        std::array::from_fn(|c| {
-            let even = k[0][c] + k[2][c] * m[2] + k[4][c] * m[4] + k[6][c] * m[6] + k[8][c] * m[8];
-            let odd = k[1][c] * m[1] + k[3][c] * m[3] + k[5][c] * m[5] + k[7][c] * m[7];
-            even + odd
-        })
+        let mut out = self.k[0];
+        for j in 1..SH_COUNT {
+            for c in 0..3 {
+                out[c] += self.k[j][c] * m[j];
+            }
+        }
+        out
     }
 
     /// `shade(n)` and its gradient per channel with respect to `n` as a polynomial (not

@@ -53,13 +53,9 @@ pub(crate) fn local_ray_into(
     let m = [r.dot(&c[0]), r.dot(&c[1]), r.dot(&c[2])];
     let inv_s = 1.0 / (m[0] + m[1] + m[2]);
     let b = m.map(|v| v * inv_s);
-    // Written out (an iterator sum here was not inlined), and one division for the three
-    // components: this is the derivative passes' per-pixel hot path.
-    let nsum = frame.normals[verts[0]] * b[0]
-        + frame.normals[verts[1]] * b[1]
-        + frame.normals[verts[2]] * b[2];
+    let nsum: Vector3<f64> = (0..3).map(|i| frame.normals[verts[i]] * b[i]).sum();
     let nlen = nsum.norm();
-    let n = nsum * (1.0 / nlen);
+    let n = nsum / nlen;
     let transfer = sh_transfer(&n);
     out.tri = tri;
     out.verts = verts;
@@ -179,8 +175,7 @@ pub(crate) fn colour(frame: &Frame, scene: &Scene, tri: usize, r: Vector3<f64>) 
     let ts = &frame.tri_shade[tri];
     let inv_s = 1.0 / r.dot(&ts.s);
     let nsum = ts.normal * r * inv_s;
-    // One division instead of three (the plain render's per-pixel hot path).
-    let n = nsum * (1.0 / nsum.norm());
+    let n = nsum / nsum.norm();
     let shade = frame.shade.shade(&n);
     let albedo = match scene.albedo {
         Albedo::PerVertex(_) => ts.attr.map(|a| a.dot(&r) * inv_s),

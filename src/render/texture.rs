@@ -44,10 +44,8 @@ impl Texture {
         // above size - 1 both taps land on the border texel either way.
         let s = (uv.x * w - 0.5).clamp(0.0, w - 1.0);
         let t = ((1.0 - uv.y) * h - 0.5).clamp(0.0, h - 1.0);
-        // Through i32, whose conversions are single instructions (usize's are not on x86-64).
-        let (x0, y0) = (s as i32, t as i32);
+        let (x0, y0) = (s as usize, t as usize);
         let (fs, ft) = (s - x0 as f64, t - y0 as f64);
-        let (x0, y0) = (x0 as usize, y0 as usize);
         let x1 = (x0 + 1).min(self.width as usize - 1);
         let y1 = (y0 + 1).min(self.height as usize - 1);
         let row = self.width as usize;
@@ -63,18 +61,17 @@ impl Texture {
     /// Bilinear sample at `uv`, clamped at the borders, with d colour / d uv (columns u, v).
     pub(crate) fn sample(&self, uv: &Vector2<f64>) -> ([f64; 3], [[f64; 2]; 3], Footprint) {
         let (w, h) = (self.width as f64, self.height as f64);
-        // Continuous texel coordinates with texel centres at integers, clamped before
-        // truncating as in `sample_colour` (no `floor` call). Clamped below 0 the sample is the
-        // border texel's whatever the coordinate, so its derivative there is zero (`inside_*`);
-        // above `size - 1` both taps are the border texel and it is zero by itself.
-        let (s_raw, t_raw) = (uv.x * w - 0.5, (1.0 - uv.y) * h - 0.5);
-        let s = s_raw.clamp(0.0, w - 1.0);
-        let t = t_raw.clamp(0.0, h - 1.0);
-        let (inside_s, inside_t) = (s_raw >= 0.0, t_raw >= 0.0);
-        let (x0, y0) = (s as i32 as u32, t as i32 as u32);
-        let fs = s - x0 as f64;
-        let ft = t - y0 as f64;
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        // Continuous texel coordinates with texel centres at integers.
+        let s = uv.x * w - 0.5;
+        let t = (1.0 - uv.y) * h - 0.5;
+        let s0 = s.floor();
+        let t0 = t.floor();
+        let fs = s - s0;
+        let ft = t - t0;
+        let clamp_x = |i: f64| i.clamp(0.0, w - 1.0) as u32;
+        let clamp_y = |i: f64| i.clamp(0.0, h - 1.0) as u32;
+        let (x0, x1) = (clamp_x(s0), clamp_x(s0 + 1.0));
+        let (y0, y1) = (clamp_y(t0), clamp_y(t0 + 1.0));
         let idx = |x: u32, y: u32| y * self.width + x;
         let texel = [idx(x0, y0), idx(x1, y0), idx(x0, y1), idx(x1, y1)];
         let weight = [
@@ -90,10 +87,7 @@ impl Texture {
             colour[ch] = (0..4).map(|k| weight[k] * c[k][ch]).sum();
             let ds = (1.0 - ft) * (c[1][ch] - c[0][ch]) + ft * (c[3][ch] - c[2][ch]);
             let dt = (1.0 - fs) * (c[2][ch] - c[0][ch]) + fs * (c[3][ch] - c[1][ch]);
-            d_uv[ch] = [
-                if inside_s { ds * w } else { 0.0 },
-                if inside_t { -dt * h } else { 0.0 },
-            ];
+            d_uv[ch] = [ds * w, -dt * h];
         }
         (colour, d_uv, Footprint { texel, weight })
     }
