@@ -23,7 +23,7 @@
 
 use facesolve::pipeline::shape::{ShapeBasis, vertex_normals};
 use facesolve_synthetic::{actor, identity_offsets, rigid_part, skin_vertices};
-use nalgebra::{DMatrix, DVector, Matrix6, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Vector3, Vector6};
 
 fn main() -> anyhow::Result<()> {
     let usage = "usage: identity_floor [--shape DEGREE ...] SEED [SEED ...]";
@@ -72,7 +72,7 @@ fn main() -> anyhow::Result<()> {
             all.sort_unstable();
             all.dedup();
             let basis = ShapeBasis::new(&rig, degree, &all);
-            let turns = jointly(x, &normals, &d, &views, &basis);
+            let (turns, _) = jointly(x, &normals, &d, &views, &basis);
             let listed: Vec<String> = yaws
                 .iter()
                 .zip(&turns)
@@ -87,12 +87,15 @@ fn main() -> anyhow::Result<()> {
             let used = seen(yaw_deg);
             let (w, t) = rigid_part(x, &d, &used);
             let p2p = Vector6::new(w.x, w.y, w.z, t.x, t.y, t.z);
-            let p2l = point_to_plane(x, &normals, &d, &used);
+            // Point to plane is the joint fit with no shape.
+            let no_shape = ShapeBasis { modes: Vec::new() };
+            let p2l = jointly(x, &normals, &d, std::slice::from_ref(&used), &no_shape).0[0];
             let mut shaped = String::new();
             for &degree in &degrees {
                 let basis = ShapeBasis::new(&rig, degree, &used);
-                let (rigid, unexplained) = with_shape(x, &normals, &d, &used, &basis);
-                shaped += &format!(" | {}, {:.0}", describe(&rigid), 100.0 * unexplained);
+                let (rigid, unexplained) =
+                    jointly(x, &normals, &d, std::slice::from_ref(&used), &basis);
+                shaped += &format!(" | {}, {:.0}", describe(&rigid[0]), 100.0 * unexplained);
             }
             println!(
                 "{seed:>4} {yaw_deg:>+5.0}  | {} | {}{shaped}",
@@ -104,69 +107,16 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The small rigid motion `[w; t]` whose displacement `w x x + t` best matches `d` along each
-/// vertex normal (least squares over `used`): a slide along the surface costs nothing.
-fn point_to_plane(
-    x: &[Vector3<f64>],
-    normals: &[Vector3<f64>],
-    d: &[Vector3<f64>],
-    used: &[usize],
-) -> Vector6<f64> {
-    let mut ata = Matrix6::zeros();
-    let mut atb = Vector6::zeros();
-    for &i in used {
-        let (n, xn) = (normals[i], x[i].cross(&normals[i]));
-        let row = Vector6::new(xn.x, xn.y, xn.z, n.x, n.y, n.z);
-        ata += row * row.transpose();
-        atb += row * n.dot(&d[i]);
-    }
-    ata.lu().solve(&atb).unwrap_or_else(Vector6::zeros)
-}
-
-/// The offsets' normal component fitted over `used` by a rigid motion and the shape basis
-/// together (least squares): the rigid motion, and the residual's RMS over the component's.
-fn with_shape(
-    x: &[Vector3<f64>],
-    normals: &[Vector3<f64>],
-    d: &[Vector3<f64>],
-    used: &[usize],
-    basis: &ShapeBasis,
-) -> (Vector6<f64>, f64) {
-    let k = basis.len();
-    let mut a = DMatrix::zeros(used.len(), 6 + k);
-    let mut b = DVector::zeros(used.len());
-    for (row, &i) in used.iter().enumerate() {
-        let (n, xn) = (normals[i], x[i].cross(&normals[i]));
-        for (c, v) in [xn.x, xn.y, xn.z, n.x, n.y, n.z].into_iter().enumerate() {
-            a[(row, c)] = v;
-        }
-        for (m, mode) in basis.modes.iter().enumerate() {
-            a[(row, 6 + m)] = mode[i].dot(&n);
-        }
-        b[row] = n.dot(&d[i]);
-    }
-    let solved = a
-        .clone()
-        .svd(true, true)
-        .solve(&b, 1e-12)
-        .unwrap_or_else(|_| DVector::zeros(6 + k));
-    let residual = &a * &solved - &b;
-    let unexplained = residual.norm() / b.norm().max(f64::MIN_POSITIVE);
-    (
-        Vector6::from_iterator(solved.iter().take(6).copied()),
-        unexplained,
-    )
-}
-
 /// The offsets' normal component over several views' vertices, fitted by one rigid motion per
-/// view and one shape for all (least squares): each view's rigid motion.
+/// view and one shape for all (least squares): each view's rigid motion, and the residual's RMS
+/// over the component's.
 fn jointly(
     x: &[Vector3<f64>],
     normals: &[Vector3<f64>],
     d: &[Vector3<f64>],
     views: &[Vec<usize>],
     basis: &ShapeBasis,
-) -> Vec<Vector6<f64>> {
+) -> (Vec<Vector6<f64>>, f64) {
     let (k, nv) = (basis.len(), views.len());
     let rows: usize = views.iter().map(Vec::len).sum();
     let mut a = DMatrix::zeros(rows, 6 * nv + k);
@@ -186,12 +136,15 @@ fn jointly(
         }
     }
     let solved = a
+        .clone()
         .svd(true, true)
         .solve(&b, 1e-12)
         .unwrap_or_else(|_| DVector::zeros(6 * nv + k));
-    (0..nv)
+    let unexplained = (&a * &solved - &b).norm() / b.norm().max(f64::MIN_POSITIVE);
+    let turns = (0..nv)
         .map(|v| Vector6::from_iterator(solved.iter().skip(6 * v).take(6).copied()))
-        .collect()
+        .collect();
+    (turns, unexplained)
 }
 
 fn describe(s: &Vector6<f64>) -> String {

@@ -119,10 +119,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn uv_derivative_matches_finite_differences() {
-        let t = checker();
-        let uv = Vector2::new(0.41, 0.57);
+    /// `sample`'s d colour / d uv at `uv` against central differences.
+    fn assert_uv_derivative_matches(t: &Texture, uv: Vector2<f64>) {
         let (_, d, _) = t.sample(&uv);
         let h = 1e-7;
         for a in 0..2 {
@@ -134,7 +132,7 @@ mod tests {
                 let fd = (p[ch] - m[ch]) / (2.0 * h);
                 assert!(
                     (fd - d[ch][a]).abs() < 1e-5 * (1.0 + fd.abs()),
-                    "{fd} {}",
+                    "{uv:?} {a}: {fd} {}",
                     d[ch][a]
                 );
             }
@@ -142,11 +140,15 @@ mod tests {
     }
 
     #[test]
+    fn uv_derivative_matches_finite_differences() {
+        assert_uv_derivative_matches(&checker(), Vector2::new(0.41, 0.57));
+    }
+
+    #[test]
     fn clamped_samples_have_the_clamped_derivative() {
         // Beyond each border (texel coordinates below 0 and above size - 1) the sample is
         // constant along that axis: its derivative is zero there and matches differences.
         let t = checker();
-        let h = 1e-7;
         for uv in [
             Vector2::new(0.02, 0.57),
             Vector2::new(0.98, 0.57),
@@ -154,7 +156,7 @@ mod tests {
             Vector2::new(0.41, 0.95),
             Vector2::new(-0.3, 1.4),
         ] {
-            let (c, d, fp) = t.sample(&uv);
+            let (c, _, fp) = t.sample(&uv);
             let lean = t.sample_colour(&uv);
             assert!(
                 (0..3).all(|ch| (c[ch] - lean[ch]).abs() < 1e-12),
@@ -162,20 +164,7 @@ mod tests {
             );
             let total: f64 = fp.weight.iter().sum();
             assert!((total - 1.0).abs() < 1e-12);
-            for a in 0..2 {
-                let mut e = Vector2::zeros();
-                e[a] = h;
-                let (p, _, _) = t.sample(&(uv + e));
-                let (m, _, _) = t.sample(&(uv - e));
-                for ch in 0..3 {
-                    let fd = (p[ch] - m[ch]) / (2.0 * h);
-                    assert!(
-                        (fd - d[ch][a]).abs() < 1e-5 * (1.0 + fd.abs()),
-                        "{uv:?} {a}: {fd} {}",
-                        d[ch][a]
-                    );
-                }
-            }
+            assert_uv_derivative_matches(&t, uv);
         }
         // Below the border along u only: u's derivative vanishes, v's does not.
         let (_, d, _) = t.sample(&Vector2::new(0.02, 0.57));
